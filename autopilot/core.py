@@ -614,6 +614,8 @@ class Autopilot:
             self.say(Severity.WARNING, f"FTC: rho {cfg.rho:.2f} -> {rho:.2f} to keep the spin inside the gyro range")
             cfg = replace(cfg, rho=rho)
         ctrl = SpinController(self.model, failed, cfg)
+        if self.state is not None and self.last_sp is not None:
+            ctrl.prime(self.state, self.last_sp, self.speed_cmd)
         self.spin = ctrl
         eq = ctrl.equilibrium
         gyro_lim = math.radians(float(self.params.get("IMU_GYRO_RANGE")))

@@ -158,7 +158,7 @@ PARAM_TABLE: tuple[ParamDef, ...] = (
     _p("FD_MOT_EN", _I, 1, 0, 1, "", "Enable motor failure detection"),
     # --- Fault-tolerant control ---------------------------------------------------------
     _p("FTC_EN", _I, 1, 0, 1, "", "Enable fault-tolerant control"),
-    _p("FTC_SPIN_LAM", _F, 0.15, 0.0, 1.0, "", "Effectiveness below which spinning FTC takes over"),
+    _p("FTC_SPIN_LAM", _F, 0.4, 0.0, 1.0, "", "Effectiveness below which spinning FTC takes over"),  # see README
     _p("FTC_RHO", _F, 0.2, 0.0, 1.0, "", "Opposite rotor force ratio (0 = remaining pair)"),
     _p("FTC_STRATEGY", _I, 0, 0, 1, "", "Spinning controller: 0 MPC, 1 PI"),
     _p("FTC_MPC_NP", _I, 50, 5, 200, "", "MPC prediction horizon (steps)"),

@@ -90,7 +90,7 @@ class SpinConfig:
     spinup_climb_max_m_s: float = 1.0
     spinup_alt_over_m: float = 0.3
     spinup_low_tw: float = 1.5
-    spinup_low_tw_frac: float = 0.85
+    spinup_low_tw_frac: float = 0.7
     hildreth_max_iter: int = 1000
 
 
@@ -254,10 +254,8 @@ class SpinController:
             self._touched_down = self._landed_s > 0.1
         if sp.landing and self._touched_down:
             return self._landed_output(d)
-        dw = omega - self._omega_bar
+        xm = self._model_state(omega, nu)
         df = self._f_hat - self._f_bar
-        rates = dw if self._r_in_state else dw[:2]  # (p, q[, r]) deviations
-        xm = np.concatenate([rates, nu[:2], df])
         if self._x_prev is None:
             self._x_prev = xm.copy()
         y_err = np.array([nu[0], nu[1], float(np.sum(df)) - (f_sum_des - float(np.sum(self._f_bar)))])
@@ -276,6 +274,32 @@ class SpinController:
         alpha = 1.0 - math.exp(-dt / self._tau_m)
         self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
         return self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R)
+
+    def _model_state(self, omega: Array, nu: Array) -> Array:
+        """The MPC model's state: body-rate deviations from the equilibrium's, the reduced
+        attitude error ``nu`` (x, y) and the modelled rotor-force deviations [N]."""
+        dw = omega - self._omega_bar
+        rates = dw if self._r_in_state else dw[:2]  # (p, q[, r]) deviations
+        return np.concatenate([rates, nu[:2], self._f_hat - self._f_bar])
+
+    @property
+    def modelled_forces_n(self) -> tuple[float, ...]:
+        """The motor-lag model's estimate of the forces the controlled rotors deliver [N]."""
+        return tuple(float(f) for f in self._f_hat)
+
+    def prime(self, state: FlightState, sp: PositionSetpoint, speed_cmd_rad_s: tuple[float, ...]) -> None:
+        """Start from the frame before the switch instead of from the equilibrium: ``state`` is
+        that frame's estimate, ``speed_cmd_rad_s`` [rad/s] the commands the previous controller
+        sent in it. The incremental model's first state difference then carries the body rates
+        the vehicle already has, and the force model starts at the forces being delivered
+        (first-order approximation: the command) instead of the equilibrium ones."""
+        w = np.asarray(speed_cmd_rad_s, dtype=float)[list(self.controlled)]
+        lo, hi = self.model.rotor_force_min_n, self.model.rotor_force_max_n
+        self._f_hat = np.clip(self.model.thrust_coeff_n_s2 * w**2, lo, hi)
+        self._u_prev = self._f_hat - self._f_bar
+        d, _ = self._outer(state, sp, 0.0)
+        R = quat_to_dcm(np.array(state.quat_wxyz))
+        self._x_prev = self._model_state(np.array(state.omega_frd_rad_s), R.T @ d - self._n_bar)
 
     def _spinup_thrust(self, st: FlightState, sp: PositionSetpoint, f_sum_des: float) -> float:
         """Transition right after the loss: while the spin is still below ``spinup_frac`` of

@@ -89,10 +89,11 @@ def _touchdown_ok(summary: dict[str, Any]) -> tuple[float, float]:
 HOVER_XFAIL = pytest.mark.xfail(
     strict=True,
     reason="target not reached (bench/recovery.py, eth, seed 1, gusts 0.5 m/s): detection 32 ms, MPC spin "
-    "takes over, altitude loss 0.30-0.37 m, RMS after 3 s 0.10-0.14 m, spin 0.3-0.4 % off, touchdown 0.27 m/s "
-    "at 4-5 deg are met; the primary axis settles within 5 deg only after 1.58-1.60 s (target 1 s) and the "
-    "largest horizontal deviation is 1.09-1.18 m (target 1 m): until the spin builds up the opposite rotor's "
-    "0.2 N minimum force pitches the axis away ~50 deg",
+    "takes over on the first detection, altitude loss 0.03-0.06 m, largest horizontal deviation 0.89-0.94 m, "
+    "RMS after 3 s 0.08-0.13 m, spin 0.3-0.5 % off, touchdown 0.27 m/s at 3-4 deg are met; the primary axis "
+    "settles within 5 deg of the vertical only after 1.36-1.40 s (target 1 s): the axis tumbles ~60 deg while "
+    "the spin builds up, and afterwards the position loop tilts it 5-10 deg to brake the drift (with the "
+    "position loop off it settles in 1.04-1.06 s but drifts 6 m)",
 )
 
 
@@ -163,11 +164,6 @@ def test_two_opposing_rotors_lost_is_recovered(tmp_path: Path) -> None:
     assert m["hmax_m"] <= 2.0, m
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="target not reached (bench/recovery.py, rotors 1-4, seed 1): recovered and landed at 0.28 m/s, "
-    "but altitude loss 0.47-0.57 m (target 0.5) and largest horizontal deviation 1.12-1.20 m (target 1 m)",
-)
 def test_rotor_loss_with_autopilot_model_10_percent_off_is_recovered(tmp_path: Path) -> None:
     fault = f"rotor=3,type=off,t={FAULT_T_S}"
     scale = ("--model-scale", "mass=1.1,inertia=0.9,thrust=0.9,torque=1.1")
@@ -188,7 +184,7 @@ def test_rotor_loss_with_autopilot_model_10_percent_off_is_recovered(tmp_path: P
     strict=True,
     reason="target not reached (bench/recovery.py, rotors 1, 2): the autopilot raises rho to 0.9 to keep the "
     "spin (28 rad/s) inside the gyro range, says so and announces a ~2.1 s spin-up (T/W 1.39); the spin-up "
-    "costs 9.5 m of height: it touches down at 0.31 m/s without a crash instead of holding",
+    "costs 9.6-9.8 m of height: it touches down at 0.31-0.32 m/s without a crash instead of holding",
 )
 def test_iris_single_loss_states_at_switch_time_whether_it_can_hold(tmp_path: Path) -> None:
     """iris (T/W about 1.9): the autopilot states at the switch the computed numbers.

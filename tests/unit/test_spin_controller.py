@@ -207,3 +207,35 @@ def test_hildreth_solver_in_the_loop() -> None:
     assert (r.pos[:, 2].max() + 10.0) <= 0.5
     assert _settle_time(r) <= 1.0
     assert np.all(np.hypot(r.pos[:, 0], r.pos[:, 1]) <= 1.0)
+
+
+def test_prime_starts_the_force_model_at_the_commanded_forces() -> None:
+    v = load_vehicle("eth")
+    ctrl = SpinController(v, (0,), SpinConfig())
+    eq_forces = ctrl.modelled_forces_n
+    cmd = (441.0, 442.0, 300.0, 442.0)
+    st = FlightState(
+        1_000_000, (1.0, 0.0, 0.0, 0.0), (0.0, -1.5, 0.0), (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, -9.81)
+    )
+    ctrl.prime(st, PositionSetpoint((0.0, 0.0, -10.0)), cmd)
+    want = [v.thrust_coeff_n_s2 * cmd[i] ** 2 for i in ctrl.controlled]
+    assert ctrl.modelled_forces_n == pytest.approx(want, rel=1e-12)
+    assert ctrl.modelled_forces_n != pytest.approx(eq_forces)
+
+
+def test_complete_loss_hands_over_to_the_spin_controller_on_the_first_detection() -> None:
+    """With FTC_SPIN_LAM = 0.4 the detector's first estimate of a rotor that is off (about 0.3,
+    the motor still spinning down) already switches: no frame is flown on the partial allocator."""
+    from gcs_tools.inprocess import InProcessPair
+
+    pair = InProcessPair("eth", seed=5, params={"SYS_FAILURE_EN": 1})
+    assert pair.arm_and_takeoff(10.0)
+    pair.run_for(1.0)
+    k0 = len(pair.log.t_s)
+    assert pair.command(420, 101, 1, 2, 0, 0.0).result == 0
+    assert pair.run_until(lambda: pair.ap.spin is not None, 1.0)
+    pair.run_for(0.1)
+    texts = [tx.text for tx in pair.log.texts]
+    assert any(tx.startswith("Motor 2 failure detected") for tx in texts), texts
+    assert not any("reallocating" in tx for tx in texts), texts
+    assert "ftc_partial" not in pair.log.controller[k0:]
