@@ -2,7 +2,11 @@
 with the hand-set defaults and with the tuned gains, side by side (in-process lockstep pair,
 sensor noise on). Prints a table per preset.
 
-    python bench/autotune_flight.py [--seeds 2]
+    python bench/autotune_flight.py [--seeds 2] [--set ATUNE_BETA_ATT=6 ...]
+
+Rows per preset and seed: the hand-set defaults, the tuned gains, and (ablation) the tuned gains
+with the angle loops' integral set to zero (``MC_ROLL_I = MC_PITCH_I = 0``, PX4's P-only angle
+loops). ``--set`` overrides parameters in every flight (e.g. the tuner's beta).
 """
 
 from __future__ import annotations
@@ -22,8 +26,10 @@ GAINS = (
 )  # fmt: skip
 
 
-def tune(vehicle: str, seed: int) -> tuple[dict[str, float], float, float, float]:
-    pair = InProcessPair(vehicle, seed=seed)
+def tune(
+    vehicle: str, seed: int, extra: dict[str, float] | None = None
+) -> tuple[dict[str, float], float, float, float]:
+    pair = InProcessPair(vehicle, seed=seed, params=extra)
     pair.arm_and_takeoff(5.0)
     pair.run_for(2.0)
     t0, k0 = pair.t_s, len(pair.log.t_s)
@@ -41,7 +47,7 @@ def tune(vehicle: str, seed: int) -> tuple[dict[str, float], float, float, float
 
 
 def step_test(vehicle: str, seed: int, gains: dict[str, float] | None) -> dict[str, float]:
-    pair = InProcessPair(vehicle, seed=seed, params=gains)
+    pair = InProcessPair(vehicle, seed=seed, params=gains or None)
     pair.arm_and_takeoff(5.0)
     pair.run_for(2.0)
     k0 = len(pair.log.t_s)
@@ -68,7 +74,11 @@ def step_test(vehicle: str, seed: int, gains: dict[str, float] | None) -> dict[s
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="parameter overrides")
     args = ap.parse_args()
+    extra = {k: float(v) for k, v in (kv.split("=", 1) for kv in args.set)}
+    if extra:
+        print(f"parameter overrides: {extra}")
     wall = time.perf_counter()
     print(
         "| preset | gains | tune time s | tune max att deg | tune max pos m | hold RMS cm | hold max att deg |"
@@ -77,8 +87,10 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for vehicle in ("eth", "iris"):
         for seed in range(1, args.seeds + 1):
-            gains, took, att, dev = tune(vehicle, seed)
-            for label, g in (("defaults", None), ("tuned", gains)):
+            gains, took, att, dev = tune(vehicle, seed, extra)
+            p_only = {**gains, "MC_ROLL_I": 0.0, "MC_PITCH_I": 0.0}
+            rows = (("defaults", dict(extra)), ("tuned", {**extra, **gains}), ("tuned, angle I=0", {**extra, **p_only}))
+            for label, g in rows:
                 r = step_test(vehicle, seed + 100, g)
                 tune_cols = f"{took:.1f} | {att:.2f} | {dev:.2f}" if label == "tuned" else "- | - | -"
                 print(
