@@ -33,7 +33,7 @@ def run(failed: tuple[int, ...], cfg: SpinConfig, duration_s: float, start: str)
         sim.inject(101, 1, k + 1, 0, math.nan)
     sp = PositionSetpoint((0.0, 0.0, -10.0))
     ctrl: SpinController | None = None
-    t_s, solve, ax, pos, spin, viol = [], [], [], [], [], 0
+    t_s, solve, ax, pos, spin, viol, excess = [], [], [], [], [], 0, 0.0
     for k in range(round(duration_s / 0.004)):
         t = k * 0.004
         tr = sim.sensor_frame().truth
@@ -51,6 +51,12 @@ def run(failed: tuple[int, ...], cfg: SpinConfig, duration_s: float, start: str)
             pos.append(tr.pos_ned_m)
             spin.append(float(np.linalg.norm(tr.omega_frd_rad_s)))
             viol += int(out.constraint_violation)
+            excess = max(excess, out.qp_excess_n)
+            live = [i for i in range(v.n_rotors) if i not in failed]
+            w = np.array(out.speed_cmd_rad_s)[live]
+            assert np.all(w >= v.rotor_speed_min_rad_s * (1 - 1e-9)) and np.all(
+                w <= v.rotor_speed_max_rad_s * (1 + 1e-9)
+            )
         sim.advance(ActuatorCommand(tr.time_us, cmd, True))
     assert ctrl is not None
     ts = np.array(t_s)
@@ -69,6 +75,7 @@ def run(failed: tuple[int, ...], cfg: SpinConfig, duration_s: float, start: str)
         "pos_rms_m": float(np.sqrt(np.mean(P[late, 0] ** 2 + P[late, 1] ** 2))) if late.any() else math.nan,
         "spin_err_pct": 100.0 * (float(np.mean(np.array(spin)[-125:])) / ctrl.equilibrium.spin_rate_rad_s - 1.0),
         "violations": float(viol),
+        "excess_n": excess,
     }
 
 
@@ -84,7 +91,7 @@ def main() -> None:
     )
     print(
         f"{'failed':>8} {'solver':>9} {'med us':>8} {'p99 us':>8} {'max us':>8} {'alt loss m':>10} "
-        f"{'settle s':>9} {'pos max m':>9} {'RMS>3s m':>9} {'spin err %':>10} {'viol':>5}"
+        f"{'settle s':>9} {'pos max m':>9} {'RMS>3s m':>9} {'spin err %':>10} {'viol':>5} {'excess N':>9}"
     )
     for failed in [(0,), (1,), (2,), (3,), (1, 3)]:
         for solver in ("osqp", "hildreth"):
@@ -93,7 +100,7 @@ def main() -> None:
             print(
                 f"{name:>8} {solver:>9} {r['median_us']:8.0f} {r['p99_us']:8.0f} {r['max_us']:8.0f} "
                 f"{r['alt_loss_m']:10.2f} {r['settle_s']:9.2f} {r['pos_max_m']:9.2f} {r['pos_rms_m']:9.2f} "
-                f"{r['spin_err_pct']:10.1f} {int(r['violations']):5d}",
+                f"{r['spin_err_pct']:10.1f} {int(r['violations']):5d} {r['excess_n']:9.1e}",
                 flush=True,
             )
 

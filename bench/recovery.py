@@ -8,7 +8,7 @@ Columns (times in simulated seconds after the fault onset, lengths in metres):
   det_s    detection latency (first "Motor N failure detected")
   dz       altitude loss (max sink below the hold altitude after the fault)
   ax_s     axis settle time: last time the body-fixed equilibrium axis n_bar (from the
-           *true* vehicle's relaxed-hover equilibrium, FTC_RHO) rotated to the world was
+           *true* vehicle's relaxed-hover equilibrium, at the ratio rho flown) rotated to the world was
            more than 5 deg from the vertical (before landing is commanded)
   hmax     max horizontal deviation from the hold point (moving/climbing: the point where the
            fault hit, which becomes the hold target at the fault; includes braking)
@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.ftc.relaxed_hover import relaxed_hover_equilibrium
+from autopilot.ftc.spin_controller import SpinController
 from ftc_common.rotation import quat_to_dcm
 from ftc_common.vehicle import VehicleParams, load_vehicle
 from gcs_tools.inprocess import InProcessPair
@@ -154,9 +155,10 @@ def fly(case: Case, seed: int, hold_s: float = 8.0, solver: int = 0, gust_m_s: f
     late = t >= 3.0
     rms3 = float(np.sqrt(np.mean(horiz[late] ** 2)))
     failed0 = tuple(r - 1 for r in case.failed)
-    spinning = case.lam == 0.0
-    if spinning:
-        rho = 0.0 if len(failed0) == 2 else float(pair.params.get("FTC_RHO"))
+    spin_ctrl = pair.ap.spin
+    if isinstance(spin_ctrl, SpinController):
+        # the ratio the autopilot flew (it may raise FTC_RHO to keep the spin inside the gyro range)
+        rho = 0.0 if len(failed0) == 2 else spin_ctrl.config.rho
         eq = relaxed_hover_equilibrium(v, failed0, rho)
         ang = axis_angle_deg(quat, np.array(eq.n_frd))
         ax_s = settle_time(t, ang, 5.0)
@@ -200,6 +202,9 @@ def cases(quick: bool) -> list[Case]:
         out.append(Case("partial 0.5", "eth", (r,), lam=0.5))
     for r in rotors:
         out.append(Case("partial 0.75", "eth", (r,), lam=0.75))
+    for r in rotors:
+        # below FTC_SPIN_LAM (0.4): too weak to balance the opposite rotor, flown spinning
+        out.append(Case("partial 0.3", "eth", (r,), lam=0.3))
     for r in rotors:
         out.append(Case("hover", "eth", (r,)))
     for r in rotors:

@@ -93,8 +93,6 @@ class HildrethSolver:
         return HildrethResult(x, lam.copy(), iters, iters < self.max_iter, False)
 
 
-def hildreth_qp(
-    E: Array, F: Array, M: Array, gamma: Array, max_iter: int = 500, tol: float = 1e-8
-) -> HildrethResult:
+def hildreth_qp(E: Array, F: Array, M: Array, gamma: Array, max_iter: int = 500, tol: float = 1e-8) -> HildrethResult:
     """One-shot convenience wrapper around :class:`HildrethSolver`."""
     return HildrethSolver(E, M, max_iter=max_iter, tol=tol).solve(F, gamma, warm_start=False)

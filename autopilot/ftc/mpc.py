@@ -40,7 +40,7 @@ _OSQP_V1 = int(str(osqp.__version__).split(".")[0]) >= 1
 # the warm-start setting was renamed in OSQP 1.0; solve(raise_error=False) keeps status reporting
 _WARM: dict[str, bool] = {"warm_starting": True} if _OSQP_V1 else {"warm_start": True}
 _NO_RAISE: dict[str, bool] = {"raise_error": False} if _OSQP_V1 else {}
-_POLISH_OFF: dict[str, bool] = {"polishing": False} if _OSQP_V1 else {"polish": False}
+_POLISH_KEY = "polishing" if _OSQP_V1 else "polish"
 
 
 def augment_incremental(A_m: Array, B_m: Array, C_m: Array) -> tuple[Array, Array, Array]:
@@ -96,7 +96,9 @@ class MpcConfig:
     horizon [samples]; q_y: diagonal output weights; r_l: weight on eta (R_L = r_l I);
     constraint_points: horizon samples j (0 = now) where input amplitudes are constrained;
     output_constraint_points: samples m >= 1 for output constraints (used only when the
-    limits are given to :class:`LaguerreMpc`); solver: "osqp" or "hildreth".
+    limits are given to :class:`LaguerreMpc`); solver: "osqp" or "hildreth"; osqp_*: OSQP's
+    absolute and relative tolerances (relative = absolute when None), iteration cap and
+    solution polishing.
     """
 
     laguerre_a: tuple[float, ...]
@@ -109,6 +111,8 @@ class MpcConfig:
     solver: SolverName = "osqp"
     osqp_eps: float = 1e-5
     osqp_max_iter: int = 400
+    osqp_polish: bool = False
+    osqp_eps_rel: float | None = None
     hildreth_max_iter: int = 300
 
 
@@ -116,7 +120,8 @@ class MpcConfig:
 class MpcSolution:
     """One solve: ``du_now`` = du(k) (first move), ``u_now`` = u(k-1) + du(k), the Laguerre
     coefficients, solver status, wall time of the solve [s] (instrumentation only), and whether
-    the applied u(k) is outside [u_min, u_max] by more than 1e-4 of the range."""
+    the applied u(k) is outside [u_min, u_max] by more than 1e-4 of the range; ``excess`` is
+    the largest amount by which it is outside (input units, 0 inside)."""
 
     du_now: Array
     u_now: Array
@@ -126,6 +131,7 @@ class MpcSolution:
     solve_time_s: float
     constraint_violation: bool
     cost: float = field(default=0.0)
+    excess: float = field(default=0.0)
 
 
 class LaguerreMpc:
@@ -203,9 +209,9 @@ class LaguerreMpc:
                 u0,
                 **_WARM,
                 verbose=False,
-                **_POLISH_OFF,
+                **{_POLISH_KEY: config.osqp_polish},
                 eps_abs=config.osqp_eps,
-                eps_rel=config.osqp_eps,
+                eps_rel=config.osqp_eps if config.osqp_eps_rel is None else config.osqp_eps_rel,
                 max_iter=config.osqp_max_iter,
                 adaptive_rho=True,
             )
@@ -255,5 +261,6 @@ class LaguerreMpc:
         u_now = u_prev + du
         span = np.maximum(self.u_max - self.u_min, 1e-12)
         viol = bool(np.any(u_now < self.u_min - 1e-4 * span) or np.any(u_now > self.u_max + 1e-4 * span))
+        excess = float(max(0.0, np.max(self.u_min - u_now), np.max(u_now - self.u_max)))
         cost = float(eta @ self.Omega @ eta + 2.0 * eta @ self.Psi @ x)
-        return MpcSolution(du, u_now, eta, status, iters, dt, viol, cost)
+        return MpcSolution(du, u_now, eta, status, iters, dt, viol, cost, excess)

@@ -115,10 +115,7 @@ def spin_dynamics(v: VehicleParams, omega: Array, d_body: Array, forces_n: Array
 def opposite_rotor(v: VehicleParams, i: int) -> int:
     """Index of the rotor whose position is closest to the mirror image of rotor ``i``."""
     r = np.array(v.rotors[i].position_frd_m)
-    d = [
-        float(np.linalg.norm(np.array(o.position_frd_m) + r)) if j != i else math.inf
-        for j, o in enumerate(v.rotors)
-    ]
+    d = [float(np.linalg.norm(np.array(o.position_frd_m) + r)) if j != i else math.inf for j, o in enumerate(v.rotors)]
     return int(np.argmin(np.array(d)))
 
 
@@ -215,9 +212,7 @@ def relaxed_hover_equilibrium(
     fmin_i = float(np.min(f[ctrl])) if ctrl else 0.0
     available = f_sum * v.rotor_force_max_n / max(fmax_i, 1e-12)
     ttw = available * (-nb[2]) / mg
-    feasible = (
-        resid < 1e-6 and fmax_i <= f_max_use + 1e-9 and (fmin_i >= v.rotor_force_min_n - 1e-9 or rho == 0.0)
-    )
+    feasible = resid < 1e-6 and fmax_i <= f_max_use + 1e-9 and (fmin_i >= v.rotor_force_min_n - 1e-9 or rho == 0.0)
     reason = ""
     if resid >= 1e-6:
         reason = f"no relaxed-hover equilibrium found (residual {resid:.2e})"

@@ -20,7 +20,7 @@ Times: ``FlightState.time_us`` [us], ``dt_s`` [s]. Frames: NED world, FRD body.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -85,6 +85,8 @@ class SpinConfig:
     schedule_fractions: tuple[float, ...] = (0.15, 0.3, 0.45, 0.6, 0.75, 0.9)
     osqp_eps: float = 1e-4
     osqp_max_iter: int = 200
+    osqp_polish: bool = False
+    osqp_eps_rel: float = 1e-4
     spinup_frac: float = 0.5
     spinup_thrust_frac: float = 1.0
     spinup_climb_max_m_s: float = 1.0
@@ -98,8 +100,9 @@ class SpinConfig:
 class SpinOutput:
     """One controller step: rotor speed commands [rad/s] for every rotor (failed ones 0),
     commanded forces [N], the desired primary-axis direction (NED, unit), the QP's wall solve
-    time [s] (instrumentation only), its status, whether a rotor command fell outside its
-    limits, and the mode ("mpc" | "descent" | "landed")."""
+    time [s] (instrumentation only), its status, whether the QP's first move fell outside the
+    rotor-force limits (``qp_excess_n``: by how much [N]; the commands sent are clipped into the
+    limits), and the mode ("mpc" | "descent" | "landed")."""
 
     speed_cmd_rad_s: tuple[float, ...]
     forces_n: tuple[float, ...]
@@ -109,6 +112,7 @@ class SpinOutput:
     constraint_violation: bool
     mode: str
     axis_error_deg: float = field(default=0.0)
+    qp_excess_n: float = field(default=0.0)
 
 
 class SpinController:
@@ -139,6 +143,8 @@ class SpinController:
             solver=config.solver,
             osqp_eps=config.osqp_eps,
             osqp_max_iter=config.osqp_max_iter,
+            osqp_polish=config.osqp_polish,
+            osqp_eps_rel=config.osqp_eps_rel,
             hildreth_max_iter=config.hildreth_max_iter,
         )
         # gain schedule over the spin rate: one MPC per fraction of the equilibrium spin
@@ -273,7 +279,8 @@ class SpinController:
         # motor-lag model of the delivered force (first order, exact discretisation)
         alpha = 1.0 - math.exp(-dt / self._tau_m)
         self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
-        return self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R)
+        out = self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R)
+        return replace(out, qp_excess_n=sol.excess)
 
     def _model_state(self, omega: Array, nu: Array) -> Array:
         """The MPC model's state: body-rate deviations from the equilibrium's, the reduced

@@ -239,3 +239,23 @@ def test_complete_loss_hands_over_to_the_spin_controller_on_the_first_detection(
     assert any(tx.startswith("Motor 2 failure detected") for tx in texts), texts
     assert not any("reallocating" in tx for tx in texts), texts
     assert "ftc_partial" not in pair.log.controller[k0:]
+
+
+def test_partial_loss_too_weak_to_balance_the_opposite_rotor_is_flown_spinning_and_lands() -> None:
+    """lambda = 0.3 on eth: the weak rotor's best force (0.3^2 x 3.8 N = 0.34 N) barely exceeds the
+    opposite rotor's idle force, so reallocation cannot hold pitch (with FTC_SPIN_LAM = 0.15 this
+    flight crashed). Below FTC_SPIN_LAM = 0.4 the spin controller takes it and lands it."""
+    from gcs_tools.inprocess import InProcessPair
+
+    pair = InProcessPair("eth", seed=6, params={"SYS_FAILURE_EN": 1})
+    assert pair.arm_and_takeoff(10.0)
+    pair.run_for(1.0)
+    z0 = pair.sim.state.pos_ned_m[2]
+    pair.sim.inject(101, 4, 3, math.nan, 0.3)
+    assert pair.run_until(lambda: pair.ap.controller == "mpc_spin", 1.0)
+    pair.run_for(3.0)
+    assert pair.sim.state.pos_ned_m[2] - z0 < 0.5
+    pair.command(21)
+    assert pair.run_until(lambda: not pair.ap.commander.armed, 60.0)
+    assert not pair.sim.crashed
+    assert pair.sim.touchdowns and pair.sim.touchdowns[-1].vertical_speed_m_s <= 0.5
