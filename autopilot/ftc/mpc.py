@@ -97,8 +97,8 @@ class MpcConfig:
     constraint_points: horizon samples j (0 = now) where input amplitudes are constrained;
     output_constraint_points: samples m >= 1 for output constraints (used only when the
     limits are given to :class:`LaguerreMpc`); solver: "osqp" or "hildreth"; osqp_*: OSQP's
-    absolute and relative tolerances (relative = absolute when None), iteration cap and
-    solution polishing.
+    absolute and relative tolerances (relative = absolute when None) and iteration cap (no
+    solution polishing: OSQP prints from it even when not verbose).
     """
 
     laguerre_a: tuple[float, ...]
@@ -111,7 +111,6 @@ class MpcConfig:
     solver: SolverName = "osqp"
     osqp_eps: float = 1e-5
     osqp_max_iter: int = 400
-    osqp_polish: bool = False
     osqp_eps_rel: float | None = None
     hildreth_max_iter: int = 300
 
@@ -209,7 +208,7 @@ class LaguerreMpc:
                 u0,
                 **_WARM,
                 verbose=False,
-                **{_POLISH_KEY: config.osqp_polish},
+                **{_POLISH_KEY: False},
                 eps_abs=config.osqp_eps,
                 eps_rel=config.osqp_eps if config.osqp_eps_rel is None else config.osqp_eps_rel,
                 max_iter=config.osqp_max_iter,

@@ -85,7 +85,6 @@ class SpinConfig:
     schedule_fractions: tuple[float, ...] = (0.15, 0.3, 0.45, 0.6, 0.75, 0.9)
     osqp_eps: float = 1e-4
     osqp_max_iter: int = 200
-    osqp_polish: bool = False
     osqp_eps_rel: float = 1e-4
     spinup_frac: float = 0.5
     spinup_thrust_frac: float = 1.0
@@ -143,7 +142,6 @@ class SpinController:
             solver=config.solver,
             osqp_eps=config.osqp_eps,
             osqp_max_iter=config.osqp_max_iter,
-            osqp_polish=config.osqp_polish,
             osqp_eps_rel=config.osqp_eps_rel,
             hildreth_max_iter=config.hildreth_max_iter,
         )
