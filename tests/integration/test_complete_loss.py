@@ -86,40 +86,50 @@ def _touchdown_ok(summary: dict[str, Any]) -> tuple[float, float]:
     return float(td["vertical_speed_m_s"]), float(td["tilt_deg"])
 
 
-HOVER_XFAIL = pytest.mark.xfail(
-    strict=True,
-    reason="target not reached (bench/recovery.py, eth, seed 1, gusts 0.5 m/s): detection 32 ms, MPC spin "
-    "takes over on the first detection, altitude loss 0.03-0.06 m, largest horizontal deviation 0.89-0.94 m, "
-    "RMS after 3 s 0.08-0.13 m, spin 0.3-0.5 % off, touchdown 0.27 m/s at 3-4 deg are met; the primary axis "
-    "settles within 5 deg of the vertical only after 1.36-1.40 s (target 1 s): the axis tumbles ~60 deg while "
-    "the spin builds up, and afterwards the position loop tilts it 5-10 deg to brake the drift (with the "
-    "position loop off it settles in 1.04-1.06 s but drifts 6 m)",
-)
-
-
-@HOVER_XFAIL
-@pytest.mark.parametrize("rotor", [1, 2, 3, 4])
-def test_single_rotor_loss_in_hover_spins_holds_position_and_lands(tmp_path: Path, rotor: int) -> None:
+@pytest.fixture(scope="module", params=[1, 2, 3, 4], ids=lambda r: f"rotor{r}")
+def hover_loss(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One flight per rotor (shared by the tests below): hold at 10 m, rotor OFF at FAULT_T_S,
+    watch WATCH_S, land."""
+    rotor = int(request.param)
     fault = f"rotor={rotor},type=off,t={FAULT_T_S}"
-    with sitl_pair(tmp_path, seed=40 + rotor, sim_args=("--fault", fault, *GUST)) as pair:
+    tmp = tmp_path_factory.mktemp(f"hover_loss_{rotor}")
+    with sitl_pair(tmp, seed=40 + rotor, sim_args=("--fault", fault, *GUST)) as pair:
         gcs = pair.gcs
         hold = _hold_then_fault(gcs)
         m = _metrics(gcs, FAULT_T_S, hold, "eth", (rotor - 1,))
         texts = [tx for _, _, tx in gcs.texts]
         _land(gcs)
     summary = pair.stop()
+    return {"rotor": rotor, "m": m, "texts": texts, "summary": summary}
+
+
+def test_single_rotor_loss_in_hover_spins_holds_position_and_lands(hover_loss: dict[str, Any]) -> None:
+    rotor, m, texts, summary = hover_loss["rotor"], hover_loss["m"], hover_loss["texts"], hover_loss["summary"]
     td_v, td_tilt = _touchdown_ok(summary)
     detected = [tx for tx in texts if "failure detected" in tx]
     assert detected and detected[0].startswith(f"Motor {rotor} "), detected
     assert any("MPC spin" in tx for tx in texts), texts
     assert m["n"] > 200, "ground truth stream too sparse"
     assert m["alt_loss_m"] <= 0.5, m
-    assert m["axis_settle_s"] <= 1.0, m
     assert m["hmax_m"] <= 1.0, m
     assert m["rms3_m"] <= 0.5, m
     assert m["spin_err"] <= 0.10, m
     assert td_v <= 0.5 and td_tilt < 30.0, (td_v, td_tilt)
     assert not summary["crashed"]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="target not reached (bench/recovery.py, eth, rotors 1-4, seed 1, gusts 0.5 m/s): the primary "
+    "axis settles within 5 deg of the vertical only after 1.36-1.40 s (target 1 s): it tumbles ~60 deg while "
+    "the spin builds up (60 % of the equilibrium rate only after ~0.9 s; 0.66 s at full collective without "
+    "differential thrust), and afterwards the "
+    "position loop tilts it 5-10 deg to brake the drift (with the position loop off: 1.04-1.06 s, but 6 m of "
+    "drift)",
+)
+def test_single_rotor_loss_in_hover_primary_axis_within_5_deg_in_1_s(hover_loss: dict[str, Any]) -> None:
+    m = hover_loss["m"]
+    assert m["axis_settle_s"] <= 1.0, m
 
 
 def test_rotor_loss_at_3_m_s_recovers_and_reaches_the_target(tmp_path: Path) -> None:
