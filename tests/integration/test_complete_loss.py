@@ -190,20 +190,12 @@ def test_rotor_loss_with_autopilot_model_10_percent_off_is_recovered(tmp_path: P
     assert td_v <= 0.5 and td_tilt < 30.0, (td_v, td_tilt)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="target not reached (bench/recovery.py, rotors 1, 2): the autopilot raises rho to 0.9 to keep the "
-    "spin (28 rad/s) inside the gyro range, says so and announces a ~2.1 s spin-up (T/W 1.39); the spin-up "
-    "costs 9.6-9.8 m of height: it touches down at 0.31-0.32 m/s without a crash instead of holding",
-)
-def test_iris_single_loss_states_at_switch_time_whether_it_can_hold(tmp_path: Path) -> None:
-    """iris (T/W about 1.9): the autopilot states at the switch the computed numbers.
-
-    The statement must agree with the equilibrium of the autopilot's model: either "MPC spin
-    <rate> rad/s, axis tilt <deg>" (can hold) or "cannot hover ... need X N, have Y N"."""
-    eq = relaxed_hover_equilibrium(load_vehicle("iris"), (0,), RHO)
+@pytest.fixture(scope="module")
+def iris_loss(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """iris holds at 10 m, rotor 1 OFF at FAULT_T_S, 10 s of aftermath (or until it disarms)."""
     fault = f"rotor=1,type=off,t={FAULT_T_S}"
-    with sitl_pair(tmp_path, vehicle="iris", seed=81, sim_args=("--fault", fault, *GUST)) as pair:
+    tmp = tmp_path_factory.mktemp("iris_loss")
+    with sitl_pair(tmp, vehicle="iris", seed=81, sim_args=("--fault", fault, *GUST)) as pair:
         gcs = pair.gcs
         gcs.takeoff_to(HOLD_ALT_M)
         assert gcs.sim_time_s < FAULT_T_S - 1.0
@@ -212,13 +204,34 @@ def test_iris_single_loss_states_at_switch_time_whether_it_can_hold(tmp_path: Pa
         t = np.array(gcs.truth.t_s)
         z = np.array(gcs.truth.pos)[:, 2]
         alt_loss = float(z[t >= FAULT_T_S].max() - z[(t >= FAULT_T_S - 1.0) & (t < FAULT_T_S)].mean())
-    summary = pair.stop()
+    return {"texts": texts, "alt_loss_m": alt_loss, "summary": pair.stop()}
+
+
+def test_iris_single_loss_states_at_switch_time_whether_it_can_hold(iris_loss: dict[str, Any]) -> None:
+    """iris (T/W about 1.9): the autopilot states at the switch the computed numbers, and survives.
+
+    The statement must agree with the equilibrium of the autopilot's model at the ratio it flies
+    (FTC_RHO, or the larger one it announces to keep the spin inside the gyro range): either "MPC
+    spin <rate> rad/s, axis tilt <deg>" (can hold) or "cannot hover ... need X N, have Y N"."""
+    texts = iris_loss["texts"]
+    raised = [tx for tx in texts if tx.startswith("FTC: rho ")]
+    rho = float(raised[0].split("->")[1].split()[0]) if raised else RHO
+    eq = relaxed_hover_equilibrium(load_vehicle("iris"), (0,), rho)
     statement = [tx for tx in texts if tx.startswith("FTC: motor 1 lost") or tx.startswith("FTC: cannot hover")]
     assert statement, f"no statement at switch time: {texts}"
     if eq.feasible:
         assert f"MPC spin {eq.spin_rate_rad_s:.1f} rad/s" in statement[0], (statement, eq.spin_rate_rad_s)
     else:
         assert f"need {eq.thrust_needed_n:.1f} N" in statement[0], statement
-    if eq.feasible:
-        assert alt_loss <= 0.5, f"iris said it can hold but lost {alt_loss:.2f} m of altitude"
-    assert not summary["crashed"], "iris did not survive the loss"
+    assert not iris_loss["summary"]["crashed"], "iris did not survive the loss"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="target not reached (bench/recovery.py, rotors 1, 2): the autopilot raises rho to 0.9 to keep the "
+    "spin (28 rad/s) inside the gyro range, says so and announces a ~2.1 s spin-up (T/W 1.39); the spin-up "
+    "costs 9.6-9.8 m of height: it touches down at 0.31-0.32 m/s without a crash instead of holding",
+)
+def test_iris_that_says_it_can_hold_keeps_its_altitude(iris_loss: dict[str, Any]) -> None:
+    assert any(tx.startswith("FTC: motor 1 lost") for tx in iris_loss["texts"]), "iris did not claim it can hold"
+    assert iris_loss["alt_loss_m"] <= 0.5, f"iris said it can hold but lost {iris_loss['alt_loss_m']:.2f} m"
