@@ -165,9 +165,9 @@ PARAM_TABLE: tuple[ParamDef, ...] = (
     _p("FTC_MPC_NL", _I, 5, 1, 20, "", "Laguerre terms per input"),
     _p("FTC_MPC_A", _F, 0.7, 0.0, 0.99, "", "Laguerre pole"),
     _p("FTC_MPC_SOLVER", _I, 0, 0, 1, "", "QP solver: 0 OSQP, 1 Hildreth"),
-    _p("FTC_MPC_TILT", _F, 20.0, 1.0, 60.0, "deg", "Maximum tilt of the spinning controller"),
+    _p("FTC_MPC_TILT", _F, 25.0, 1.0, 60.0, "deg", "Maximum tilt of the spinning controller"),
     _p("FTC_POS_P", _F, 2.0, 0.0, 20.0, "1/s^2", "Spinning FTC horizontal position gain"),
-    _p("FTC_VEL_P", _F, 2.5, 0.0, 20.0, "1/s", "Spinning FTC horizontal velocity gain"),
+    _p("FTC_VEL_P", _F, 3.5, 0.0, 20.0, "1/s", "Spinning FTC horizontal velocity gain"),
     _p("FTC_Z_P", _F, 4.0, 0.0, 20.0, "1/s^2", "Spinning FTC altitude gain"),
     _p("FTC_ZVEL_P", _F, 3.5, 0.0, 20.0, "1/s", "Spinning FTC vertical velocity gain"),
     # --- Autotuner (report 3.3) ---------------------------------------------------------

@@ -55,7 +55,9 @@ class SpinConfig:
     the equilibrium rate the summed force is at least ``spinup_thrust_frac`` of the
     equilibrium's available thrust [-] (faster spin-up, no fall), unless climbing faster than
     ``spinup_climb_max_m_s`` or more than ``spinup_alt_over_m`` above the set point; below a
-    thrust-to-weight of ``spinup_low_tw`` only ``spinup_low_tw_frac`` of it (control margin).
+    thrust-to-weight of ``spinup_low_tw`` only ``spinup_low_tw_frac`` of it (control margin),
+    and the horizontal loop is softened: velocity gain times ``low_tw_vel_gain_scale``,
+    acceleration at most ``low_tw_acc_h_max_m_s2``.
     """
 
     rho: float = 0.2
@@ -68,14 +70,14 @@ class SpinConfig:
     q_thrust: float = 0.02
     constraint_points: tuple[int, ...] = (0, 1, 2, 4, 8, 16, 32)
     solver: SolverName = "osqp"
-    tilt_limit_deg: float = 20.0
+    tilt_limit_deg: float = 25.0
     pos_kp: float = 2.0
-    pos_kd: float = 2.5
+    pos_kd: float = 3.5
     pos_ki: float = 0.1
     alt_kp: float = 4.0
     alt_kd: float = 3.5
     alt_ki: float = 1.0
-    acc_h_max_m_s2: float = 3.0
+    acc_h_max_m_s2: float = 5.0
     acc_z_max_m_s2: float = 4.0
     land_speed_m_s: float = 0.5
     land_slow_alt_m: float = 1.0
@@ -92,6 +94,8 @@ class SpinConfig:
     spinup_alt_over_m: float = 0.3
     spinup_low_tw: float = 1.5
     spinup_low_tw_frac: float = 0.7
+    low_tw_vel_gain_scale: float = 0.7
+    low_tw_acc_h_max_m_s2: float = 3.0
     hildreth_max_iter: int = 1000
 
 
@@ -196,7 +200,13 @@ class SpinController:
             v_ref[2] = c.land_speed_m_s if -pos[2] > c.land_slow_alt_m else c.land_slow_speed_m_s
         err = np.where(np.isfinite(sp_pos), sp_pos - pos, 0.0)
         kp = np.array([c.pos_kp, c.pos_kp, c.alt_kp])
-        kd = np.array([c.pos_kd, c.pos_kd, c.alt_kd])
+        kd_h, a_h_max = c.pos_kd, c.acc_h_max_m_s2
+        if self.equilibrium.thrust_to_weight < c.spinup_low_tw:
+            # little thrust margin (e.g. iris): hard horizontal demands during the long spin-up
+            # take the thrust the height needs
+            kd_h *= c.low_tw_vel_gain_scale
+            a_h_max = min(a_h_max, c.low_tw_acc_h_max_m_s2)
+        kd = np.array([kd_h, kd_h, c.alt_kd])
         ki = np.array([c.pos_ki, c.pos_ki, c.alt_ki])
         # integrate only while not saturated far away
         self._int_pos += np.clip(err, -1.0, 1.0) * dt
@@ -213,8 +223,8 @@ class SpinController:
             acc = kp * err + kd * (v_ref - vel) + ki * self._int_pos
         ah = acc[:2]
         nh = float(np.linalg.norm(ah))
-        if nh > c.acc_h_max_m_s2:
-            ah = ah * (c.acc_h_max_m_s2 / nh)
+        if nh > a_h_max:
+            ah = ah * (a_h_max / nh)
         az = float(np.clip(acc[2], -c.acc_z_max_m_s2, c.acc_z_max_m_s2))
         f = self.model.mass_kg * np.array([ah[0], ah[1], az - GRAVITY_M_S2])  # thrust force needed (NED)
         if self._mode == "descent":

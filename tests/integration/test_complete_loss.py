@@ -120,12 +120,10 @@ def test_single_rotor_loss_in_hover_spins_holds_position_and_lands(hover_loss: d
 
 @pytest.mark.xfail(
     strict=True,
-    reason="target not reached (bench/recovery.py, eth, rotors 1-4, seed 1, gusts 0.5 m/s): the primary "
-    "axis settles within 5 deg of the vertical only after 1.36-1.40 s (target 1 s): it tumbles ~60 deg while "
-    "the spin builds up (60 % of the equilibrium rate only after ~0.9 s; 0.66 s at full collective without "
-    "differential thrust), and afterwards the "
-    "position loop tilts it 5-10 deg to brake the drift (with the position loop off: 1.04-1.06 s, but 6 m of "
-    "drift)",
+    reason="target not reached (bench/recovery.py --seeds 3, eth, rotors 1-4, gusts 0.5 m/s): the primary "
+    "axis settles within 5 deg of the vertical after 1.04-1.16 s (target 1 s): it tumbles ~60 deg while the "
+    "spin builds up (60 % of the equilibrium rate only after ~0.9 s; 0.66 s at full collective without "
+    "differential thrust) and is back only at ~1.05 s",
 )
 def test_single_rotor_loss_in_hover_primary_axis_within_5_deg_in_1_s(hover_loss: dict[str, Any]) -> None:
     m = hover_loss["m"]

@@ -107,10 +107,10 @@ def test_single_rotor_loss_from_relaxed_hover_meets_targets(failed: tuple[int, .
 def test_single_rotor_loss_from_hover_recovers() -> None:
     """From level hover the vehicle must first spin up (yaw time constant I_zz/gamma = 2 s), so
     the primary axis swings out (about 60 deg) while the spin builds and the thrust carries the
-    vehicle about 1 m sideways; the axis settles within about 1.1 s."""
+    vehicle sideways while the position loop brakes it; the axis settles within about 1.05 s."""
     r = fly((0,), 4.0, start="hover")
     assert (r.pos[:, 2].max() + 10.0) <= 0.5
-    assert _settle_time(r) <= 1.3
+    assert _settle_time(r) <= 1.2
     late = r.t_s >= 3.0
     assert math.sqrt(float(np.mean(np.sum(r.pos[late, :2] ** 2, axis=1)))) <= 0.5
     assert np.all(np.hypot(r.pos[:, 0], r.pos[:, 1]) <= 1.2)
