@@ -40,7 +40,7 @@ _OSQP_V1 = int(str(osqp.__version__).split(".")[0]) >= 1
 # the warm-start setting was renamed in OSQP 1.0; solve(raise_error=False) keeps status reporting
 _WARM: dict[str, bool] = {"warm_starting": True} if _OSQP_V1 else {"warm_start": True}
 _NO_RAISE: dict[str, bool] = {"raise_error": False} if _OSQP_V1 else {}
-_POLISH_KEY = "polishing" if _OSQP_V1 else "polish"
+_POLISH_OFF: dict[str, bool] = {"polishing": False} if _OSQP_V1 else {"polish": False}
 
 
 def augment_incremental(A_m: Array, B_m: Array, C_m: Array) -> tuple[Array, Array, Array]:
@@ -208,7 +208,7 @@ class LaguerreMpc:
                 u0,
                 **_WARM,
                 verbose=False,
-                **{_POLISH_KEY: False},
+                **_POLISH_OFF,
                 eps_abs=config.osqp_eps,
                 eps_rel=config.osqp_eps if config.osqp_eps_rel is None else config.osqp_eps_rel,
                 max_iter=config.osqp_max_iter,

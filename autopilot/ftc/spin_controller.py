@@ -20,7 +20,7 @@ Times: ``FlightState.time_us`` [us], ``dt_s`` [s]. Frames: NED world, FRD body.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -87,7 +87,7 @@ class SpinConfig:
     schedule_fractions: tuple[float, ...] = (0.15, 0.3, 0.45, 0.6, 0.75, 0.9)
     osqp_eps: float = 1e-4
     osqp_max_iter: int = 200
-    osqp_eps_rel: float = 1e-4
+    osqp_eps_rel: float | None = None
     spinup_frac: float = 0.5
     spinup_thrust_frac: float = 1.0
     spinup_climb_max_m_s: float = 1.0
@@ -171,6 +171,12 @@ class SpinController:
         self._spun_up = False
         self._touched_down = False
         self._mode = "mpc" if eq.feasible else "descent"
+        # little thrust margin (e.g. iris): a softer spin-up boost and horizontal loop, decided once
+        low_tw = eq.thrust_to_weight < config.spinup_low_tw
+        top = config.spinup_thrust_frac
+        self._boost_frac = min(top, config.spinup_low_tw_frac) if low_tw else top
+        self._kd_h = config.pos_kd * (config.low_tw_vel_gain_scale if low_tw else 1.0)
+        self._a_h_max = min(config.acc_h_max_m_s2, config.low_tw_acc_h_max_m_s2) if low_tw else config.acc_h_max_m_s2
 
     def _discrete(self, A: Array, B: Array, m: int) -> tuple[Array, Array, Array]:
         if not self._r_in_state:
@@ -200,13 +206,7 @@ class SpinController:
             v_ref[2] = c.land_speed_m_s if -pos[2] > c.land_slow_alt_m else c.land_slow_speed_m_s
         err = np.where(np.isfinite(sp_pos), sp_pos - pos, 0.0)
         kp = np.array([c.pos_kp, c.pos_kp, c.alt_kp])
-        kd_h, a_h_max = c.pos_kd, c.acc_h_max_m_s2
-        if self.equilibrium.thrust_to_weight < c.spinup_low_tw:
-            # little thrust margin (e.g. iris): hard horizontal demands during the long spin-up
-            # take the thrust the height needs
-            kd_h *= c.low_tw_vel_gain_scale
-            a_h_max = min(a_h_max, c.low_tw_acc_h_max_m_s2)
-        kd = np.array([kd_h, kd_h, c.alt_kd])
+        kd = np.array([self._kd_h, self._kd_h, c.alt_kd])
         ki = np.array([c.pos_ki, c.pos_ki, c.alt_ki])
         # integrate only while not saturated far away
         self._int_pos += np.clip(err, -1.0, 1.0) * dt
@@ -223,8 +223,8 @@ class SpinController:
             acc = kp * err + kd * (v_ref - vel) + ki * self._int_pos
         ah = acc[:2]
         nh = float(np.linalg.norm(ah))
-        if nh > a_h_max:
-            ah = ah * (a_h_max / nh)
+        if nh > self._a_h_max:
+            ah = ah * (self._a_h_max / nh)
         az = float(np.clip(acc[2], -c.acc_z_max_m_s2, c.acc_z_max_m_s2))
         f = self.model.mass_kg * np.array([ah[0], ah[1], az - GRAVITY_M_S2])  # thrust force needed (NED)
         if self._mode == "descent":
@@ -269,7 +269,7 @@ class SpinController:
         if sp.landing and self._touched_down:
             return self._landed_output(d)
         xm = self._model_state(omega, nu)
-        df = self._f_hat - self._f_bar
+        df = xm[-len(self._f_bar) :]
         if self._x_prev is None:
             self._x_prev = xm.copy()
         y_err = np.array([nu[0], nu[1], float(np.sum(df)) - (f_sum_des - float(np.sum(self._f_bar)))])
@@ -287,8 +287,7 @@ class SpinController:
         # motor-lag model of the delivered force (first order, exact discretisation)
         alpha = 1.0 - math.exp(-dt / self._tau_m)
         self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
-        out = self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R)
-        return replace(out, qp_excess_n=sol.excess)
+        return self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess)
 
     def _model_state(self, omega: Array, nu: Array) -> Array:
         """The MPC model's state: body-rate deviations from the equilibrium's, the reduced
@@ -336,16 +335,13 @@ class SpinController:
         over = float(sp.pos_ned_m[2]) - float(st.pos_ned_m[2]) if math.isfinite(sp.pos_ned_m[2]) else 0.0
         if climb > c.spinup_climb_max_m_s or over > c.spinup_alt_over_m:
             return f_sum_des
-        frac_top = c.spinup_thrust_frac
-        if self.equilibrium.thrust_to_weight < c.spinup_low_tw:
-            # little thrust margin (e.g. iris): saturating every rotor would leave no differential
-            # authority for the axis during the long spin-up, so keep some back
-            frac_top = min(frac_top, c.spinup_low_tw_frac)
-        f_top = frac_top * self.equilibrium.thrust_available_n
+        # with little thrust margin saturating every rotor would leave no differential authority
+        # for the axis during the long spin-up, so some is kept back (``_boost_frac``)
+        f_top = self._boost_frac * self.equilibrium.thrust_available_n
         return max(f_sum_des, f_top)
 
     def _output(
-        self, f_cmd: Array, d: Array, solve_s: float, status: str, viol: bool, nu: Array, R: Array
+        self, f_cmd: Array, d: Array, solve_s: float, status: str, viol: bool, nu: Array, R: Array, excess_n: float
     ) -> SpinOutput:
         v = self.model
         forces = np.zeros(v.n_rotors)
@@ -368,6 +364,7 @@ class SpinController:
             constraint_violation=viol,
             mode=self._mode,
             axis_error_deg=err,
+            qp_excess_n=excess_n,
         )
 
     def _landed_output(self, d: Array) -> SpinOutput:
