@@ -156,6 +156,8 @@ class AutotuneConfig:
 
     beta_rate: float = 2.0  # ATUNE_BETA_RATE: tau_cl / d of the rate loops (eq. 3.20)
     beta_att: float = 2.0  # ATUNE_BETA_ATT: tau_cl / d of the angle loops
+    ti_rate: float = 4.0  # ATUNE_TI_RATE: tau_I / (tau_cl + d) of the rate loops (SIMC: 4)
+    ti_att: float = 4.0  # ATUNE_TI_ATT: tau_I / (tau_cl + d) of the angle loops
     kt_rate: float = 10.0  # ATUNE_KT_RATE: K_T of the rate experiment [1/s]
     kt_att: float = 3.0  # ATUNE_KT_ATT: K_T of the angle experiment [1/s]
     amp_rate_rad_s: float = 0.3  # ATUNE_AMP_RATE: relay amplitude a, rate loops
@@ -177,7 +179,7 @@ class AutotuneConfig:
 
     def __post_init__(self) -> None:
         positive = (
-            "beta_rate", "beta_att", "kt_rate", "kt_att", "amp_rate_rad_s", "amp_att_rad",
+            "beta_rate", "beta_att", "ti_rate", "ti_att", "kt_rate", "kt_att", "amp_rate_rad_s", "amp_att_rad",
             "max_att_rad", "max_pos_m", "loop_timeout_s", "total_timeout_s",
         )  # fmt: skip
         for name in positive:
@@ -205,6 +207,8 @@ class AutotuneConfig:
         cfg = cls(
             beta_rate=get("ATUNE_BETA_RATE"),
             beta_att=get("ATUNE_BETA_ATT"),
+            ti_rate=get("ATUNE_TI_RATE"),
+            ti_att=get("ATUNE_TI_ATT"),
             kt_rate=get("ATUNE_KT_RATE"),
             kt_att=get("ATUNE_KT_ATT"),
             amp_rate_rad_s=get("ATUNE_AMP_RATE"),
@@ -421,7 +425,8 @@ class AutotuneSession:
         except IdentificationError as exc:
             return self._finish(False, f"Autotune failed: {loop}: {exc}", texts)
         beta = c.beta_rate if rate else c.beta_att
-        check = checked_design(model.gain, model.loop_delay_s, beta, c.rule, c.pm_min_deg, c.gm_min_db)
+        ti = c.ti_rate if rate else c.ti_att
+        check = checked_design(model.gain, model.loop_delay_s, beta, c.rule, c.pm_min_deg, c.gm_min_db, ti)
         texts.append((Severity.INFO, f"Autotune {loop}: K={model.gain:.3g} d={model.delay_s * 1e3:.1f}ms"))
         if not check.accepted or check.design is None or check.margins is None:
             return self._finish(False, f"Autotune failed: {loop} gains refused: {check.reason}", texts)

@@ -223,22 +223,26 @@ def report_gains(gain: float, delay_s: float, beta: float) -> PidDesign:
     return PidDesign("report", beta, beta * delay_s, k_c, tau_i, tau_d, k_c, k_c / tau_i)
 
 
-def simc_gains(gain: float, delay_s: float, beta: float) -> PidDesign:
+def simc_gains(gain: float, delay_s: float, beta: float, ti_factor: float = 4.0) -> PidDesign:
     """SIMC PI rule for an integrating process (Skogestad, J. Process Control 13, 2003, eq. for
-    ``k' e^{-theta s}/s``): ``K_c = 1/(k'(tau_c + theta))``, ``tau_I = 4(tau_c + theta)`` with the
-    closed-loop time constant ``tau_c = beta d`` of eq. 3.20. beta = 1 gives PM 47 deg, GM 9.4 dB.
+    ``k' e^{-theta s}/s``): ``K_c = 1/(k'(tau_c + theta))``, ``tau_I = c_I (tau_c + theta)`` with the
+    closed-loop time constant ``tau_c = beta d`` of eq. 3.20. SIMC takes ``c_I = ti_factor = 4``
+    (load-disturbance rejection); a larger factor is a slower integrator (less overshoot of a
+    reference step, larger phase margin). beta = 1, c_I = 4 gives PM 47 deg, GM 9.4 dB.
     """
     _check_model(gain, delay_s, beta)
+    if not (math.isfinite(ti_factor) and ti_factor > 0):
+        raise ValueError(f"ti_factor must be finite and positive, got {ti_factor!r}")
     tau_c = beta * delay_s
     k_c = 1.0 / (gain * (tau_c + delay_s))
-    tau_i = 4.0 * (tau_c + delay_s)
+    tau_i = ti_factor * (tau_c + delay_s)
     return PidDesign("simc", beta, tau_c, k_c, tau_i, 0.0, k_c, k_c / tau_i)
 
 
-def design_gains(gain: float, delay_s: float, beta: float, rule: DesignRule) -> PidDesign:
-    """Dispatch to :func:`simc_gains` or :func:`report_gains`."""
+def design_gains(gain: float, delay_s: float, beta: float, rule: DesignRule, ti_factor: float = 4.0) -> PidDesign:
+    """Dispatch to :func:`simc_gains` (with ``ti_factor``) or :func:`report_gains` (its own tau_I)."""
     if rule == "simc":
-        return simc_gains(gain, delay_s, beta)
+        return simc_gains(gain, delay_s, beta, ti_factor)
     if rule == "report":
         return report_gains(gain, delay_s, beta)
     raise ValueError(f"unknown design rule {rule!r}")
@@ -331,11 +335,17 @@ class DesignCheck:
 
 
 def checked_design(
-    gain: float, delay_s: float, beta: float, rule: DesignRule, pm_min_deg: float, gm_min_db: float
+    gain: float,
+    delay_s: float,
+    beta: float,
+    rule: DesignRule,
+    pm_min_deg: float,
+    gm_min_db: float,
+    ti_factor: float = 4.0,
 ) -> DesignCheck:
     """Design gains and refuse them (with the reason) when PM < pm_min or GM < gm_min."""
     try:
-        design = design_gains(gain, delay_s, beta, rule)
+        design = design_gains(gain, delay_s, beta, rule, ti_factor)
     except ValueError as exc:
         return DesignCheck(False, str(exc), None, None)
     m = pi_margins(design, gain, delay_s)

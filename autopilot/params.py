@@ -173,6 +173,8 @@ PARAM_TABLE: tuple[ParamDef, ...] = (
     # --- Autotuner (report 3.3) ---------------------------------------------------------
     _p("ATUNE_BETA_RATE", _F, 2.0, 1.5, 20.0, "", "Rate loop tuning ratio beta"),
     _p("ATUNE_BETA_ATT", _F, 4.0, 1.5, 20.0, "", "Attitude loop tuning ratio beta"),
+    _p("ATUNE_TI_RATE", _F, 4.0, 1.0, 100.0, "", "Rate loop integral time / (tau_cl + d)"),
+    _p("ATUNE_TI_ATT", _F, 4.0, 1.0, 100.0, "", "Attitude loop integral time / (tau_cl + d)"),
     _p("ATUNE_KT_RATE", _F, 10.0, 0.1, 100.0, "", "Rate loop tuning gain k_t"),
     _p("ATUNE_KT_ATT", _F, 3.0, 0.1, 100.0, "", "Attitude loop tuning gain k_t"),
     _p("ATUNE_AMP_RATE", _F, 0.3, 0.01, 5.0, "rad/s", "Rate loop relay amplitude"),

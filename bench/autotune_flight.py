@@ -7,6 +7,13 @@ sensor noise on). Prints a table per preset.
 Rows per preset and seed: the hand-set defaults, the tuned gains, and (ablation) the tuned gains
 with the angle loops' integral set to zero (``MC_ROLL_I = MC_PITCH_I = 0``, PX4's P-only angle
 loops). ``--set`` overrides parameters in every flight (e.g. the tuner's beta).
+
+    python bench/autotune_flight.py --pareto [--seeds 4]
+
+flies the same hold/step test with the hand-set gains and with a grid of neighbours (rate P and
+angle P moved around the hand-set values, everything else hand-set) and counts, per neighbour, the
+runs in which it is no worse than the hand-set gains on all four metrics. It tests whether any gain
+set other than the hand-set one can be "at least as good on every metric".
 """
 
 from __future__ import annotations
@@ -71,11 +78,60 @@ def step_test(vehicle: str, seed: int, gains: dict[str, float] | None) -> dict[s
     }
 
 
+PARETO_RATE_P = (14.0, 17.0, 19.0, 20.0, 21.0, 25.0, 47.0)
+PARETO_ANGLE_P = (5.0, 6.0, 6.5, 7.0, 9.0)
+METRICS = ("hold_rms_cm", "hold_att_deg", "overshoot_pct", "settle_s")
+# what "no worse" can resolve: half the last printed digit, one control frame (4 ms) for the settle
+RESOLUTION = {"hold_rms_cm": 0.005, "hold_att_deg": 0.005, "overshoot_pct": 0.05, "settle_s": 0.004}
+
+
+def _pareto_row(job: tuple[float, float, list[tuple[str, int]]]) -> tuple[float, float, dict[str, float] | None, list]:
+    rp, apg, runs = job
+    g = (
+        None
+        if (rp, apg) == (20.0, 6.5)
+        else {"MC_ROLLRATE_P": rp, "MC_PITCHRATE_P": rp, "MC_ROLL_P": apg, "MC_PITCH_P": apg}
+    )
+    return rp, apg, g, [step_test(v, s + 100, g) for v, s in runs]
+
+
+def pareto(seeds: int) -> None:
+    """Fly the hand-set gains and a grid of neighbours; print, per neighbour, how often it is no
+    worse than the hand-set gains on all four metrics (exactly, and within ``RESOLUTION``)."""
+    from multiprocessing import Pool
+
+    runs = [(v, s) for v in ("eth", "iris") for s in range(1, seeds + 1)]
+    jobs = [(rp, apg, runs) for rp in PARETO_RATE_P for apg in PARETO_ANGLE_P]
+    with Pool(2) as pool:
+        rows = pool.map(_pareto_row, jobs)
+    base = next(r for rp, apg, g, r in rows if g is None)
+    print(f"hand-set: MC_ROLLRATE_P = MC_PITCHRATE_P = 20, MC_ROLL_P = MC_PITCH_P = 6.5; {len(runs)} runs (eth, iris)")
+    tol = np.array([RESOLUTION[m] for m in METRICS])
+    print(
+        "| rate P | angle P | runs no worse on all 4 | within resolution | worst d hold RMS cm |"
+        " worst d hold att deg | worst d overshoot pts | worst d settle s |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    for rp, apg, _, res in rows:
+        d = np.array([[r[m] - b[m] for m in METRICS] for r, b in zip(res, base, strict=True)])
+        exact = int(np.sum(np.all(d <= 1e-9, axis=1)))
+        close = int(np.sum(np.all(d <= tol + 1e-9, axis=1)))
+        print(
+            f"| {rp:g} | {apg:g} | {exact}/{len(runs)} | {close}/{len(runs)} | "
+            + " | ".join(f"{x:+.3f}" for x in d.max(axis=0))
+            + " |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="parameter overrides")
+    ap.add_argument("--pareto", action="store_true", help="grid of hand-set neighbours (see the docstring)")
     args = ap.parse_args()
+    if args.pareto:
+        pareto(args.seeds)
+        return
     extra = {k: float(v) for k, v in (kv.split("=", 1) for kv in args.set)}
     if extra:
         print(f"parameter overrides: {extra}")

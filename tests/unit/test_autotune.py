@@ -196,6 +196,17 @@ def test_simc_values_and_published_margins() -> None:
     assert 10 ** (m.gain_margin_db / 20) == pytest.approx(2.96, abs=0.02)
 
 
+def test_simc_integral_time_factor_slows_the_integrator_and_adds_phase_margin() -> None:
+    base = simc_gains(1.0, 0.02, 2.0)
+    slow = simc_gains(1.0, 0.02, 2.0, ti_factor=20.0)
+    assert slow.k_c == pytest.approx(base.k_c)
+    assert slow.tau_i_s == pytest.approx(20 * 0.06) and slow.i == pytest.approx(base.i * 4 / 20)
+    assert pi_margins(slow, 1.0, 0.02).phase_margin_deg > pi_margins(base, 1.0, 0.02).phase_margin_deg
+    assert checked_design(1.0, 0.02, 2.0, "simc", 45.0, 6.0, 20.0).design == slow
+    with pytest.raises(ValueError, match="ti_factor"):
+        simc_gains(1.0, 0.02, 2.0, ti_factor=0.0)
+
+
 def test_margins_match_closed_form_for_pi_on_integrator_with_delay() -> None:
     g = simc_gains(1.3, 0.024, 2.0)
     m = pi_margins(g, 1.3, 0.024)
@@ -559,12 +570,13 @@ def test_can_start_refuses_after_complete_loss() -> None:
 
 def test_config_from_params_and_gains_round_trip() -> None:
     params = {
-        "ATUNE_BETA_RATE": 2.0, "ATUNE_BETA_ATT": 2.5, "ATUNE_KT_RATE": 10.0, "ATUNE_KT_ATT": 3.0,
+        "ATUNE_BETA_RATE": 2.0, "ATUNE_BETA_ATT": 2.5, "ATUNE_TI_RATE": 4.0, "ATUNE_TI_ATT": 6.0,
+        "ATUNE_KT_RATE": 10.0, "ATUNE_KT_ATT": 3.0,
         "ATUNE_AMP_RATE": 0.3, "ATUNE_AMP_ATT": 0.04, "ATUNE_HYST": 0.01, "ATUNE_PERIODS": 4,
         "ATUNE_MAX_ATT": 5.0, "ATUNE_MAX_POS": 0.5, "ATUNE_PM_MIN": 45.0, "ATUNE_GM_MIN": 6.0,
     }  # fmt: skip
     cfg = AutotuneConfig.from_params(params)
-    assert cfg.beta_att == 2.5 and cfg.periods == 4
+    assert cfg.beta_att == 2.5 and cfg.periods == 4 and cfg.ti_att == 6.0
     assert cfg.max_att_rad == pytest.approx(math.radians(5.0))
     with pytest.raises(KeyError, match="ATUNE_HYST"):
         AutotuneConfig.from_params({k: v for k, v in params.items() if k != "ATUNE_HYST"})

@@ -100,6 +100,8 @@ REQUIRED = [
     "FTC_ZVEL_P",
     "ATUNE_BETA_RATE",
     "ATUNE_BETA_ATT",
+    "ATUNE_TI_RATE",
+    "ATUNE_TI_ATT",
     "ATUNE_KT_RATE",
     "ATUNE_KT_ATT",
     "ATUNE_AMP_RATE",
