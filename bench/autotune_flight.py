@@ -39,12 +39,14 @@ def tune(
     pair = InProcessPair(vehicle, seed=seed, params=extra)
     pair.arm_and_takeoff(5.0)
     pair.run_for(2.0)
-    t0, k0 = pair.t_s, len(pair.log.t_s)
+    lg = pair.log
+    assert lg is not None
+    t0, k0 = pair.t_s, len(lg.t_s)
     if pair.command(212, 1.0).result != AckResult.ACCEPTED:
         raise RuntimeError("autotune refused")
     pair.run_until(lambda: pair.ap.tuner is None, 40.0)
-    e = np.array([quat_to_euler(np.array(q)) for q in pair.log.quat_true[k0:]])
-    p = np.array(pair.log.pos_true[k0:])
+    e = np.array([quat_to_euler(np.array(q)) for q in lg.quat_true[k0:]])
+    p = np.array(lg.pos_true[k0:])
     return (
         {n: float(pair.params.get(n)) for n in GAINS},
         pair.t_s - t0,
@@ -57,18 +59,20 @@ def step_test(vehicle: str, seed: int, gains: dict[str, float] | None) -> dict[s
     pair = InProcessPair(vehicle, seed=seed, params=gains or None)
     pair.arm_and_takeoff(5.0)
     pair.run_for(2.0)
-    k0 = len(pair.log.t_s)
+    lg = pair.log
+    assert lg is not None
+    k0 = len(lg.t_s)
     pair.run_for(10.0)
-    p = np.array(pair.log.pos_true[k0:])
+    p = np.array(lg.pos_true[k0:])
     rms = float(np.sqrt(np.mean(np.sum((p - [0.0, 0.0, -5.0]) ** 2, axis=1))))
-    e = np.array([quat_to_euler(np.array(q)) for q in pair.log.quat_true[k0:]])
+    e = np.array([quat_to_euler(np.array(q)) for q in lg.quat_true[k0:]])
     att = float(np.degrees(np.abs(e[:, :2])).max())
     c = pair.ap.commander
-    ts, k1 = pair.t_s, len(pair.log.t_s)
+    ts, k1 = pair.t_s, len(lg.t_s)
     c.set_hold_target((3.0, 0.0, c.hold_sp[2]))
     pair.run_for(6.0)
-    t = np.array(pair.log.t_s[k1:]) - ts
-    x = np.array(pair.log.pos_true[k1:])[:, 0]
+    t = np.array(lg.t_s[k1:]) - ts
+    x = np.array(lg.pos_true[k1:])[:, 0]
     out = np.nonzero(np.abs(x - 3.0) > 0.15)[0]
     return {
         "hold_rms_cm": rms * 100,

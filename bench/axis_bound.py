@@ -242,6 +242,7 @@ def solve(v: VehicleParams, ref: Reference, rotor: int, t_s: float, hold_s: floa
     opti.set_initial(S, 0.1)
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes", "max_iter": 3000, "tol": 1e-8})
     wall = time.perf_counter()
+    sol: ca.OptiSol | ca.OptiAdvanced
     try:
         sol = opti.solve()
     except RuntimeError:  # not converged: report the last iterate
