@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from autopilot.interfaces import AckResult
+from autopilot.params import ParamStore
 from ftc_common.rotation import quat_to_euler
 from gcs_tools.inprocess import InProcessPair
 
@@ -89,11 +90,19 @@ METRICS = ("hold_rms_cm", "hold_att_deg", "overshoot_pct", "settle_s")
 RESOLUTION = {"hold_rms_cm": 0.005, "hold_att_deg": 0.005, "overshoot_pct": 0.05, "settle_s": 0.004}
 
 
-def _pareto_row(job: tuple[float, float, list[tuple[str, int]]]) -> tuple[float, float, dict[str, float] | None, list]:
+def _hand_set() -> tuple[float, float]:
+    """The declared defaults of the roll rate P and roll angle P (pitch is declared the same)."""
+    params = ParamStore()
+    return float(params.get("MC_ROLLRATE_P")), float(params.get("MC_ROLL_P"))
+
+
+def _pareto_row(
+    job: tuple[float, float, list[tuple[str, int]]],
+) -> tuple[float, float, dict[str, float] | None, list[dict[str, float]]]:
     rp, apg, runs = job
     g = (
         None
-        if (rp, apg) == (20.0, 6.5)
+        if (rp, apg) == _hand_set()
         else {"MC_ROLLRATE_P": rp, "MC_PITCHRATE_P": rp, "MC_ROLL_P": apg, "MC_PITCH_P": apg}
     )
     return rp, apg, g, [step_test(v, s + 100, g) for v, s in runs]
@@ -106,10 +115,13 @@ def pareto(seeds: int) -> None:
 
     runs = [(v, s) for v in ("eth", "iris") for s in range(1, seeds + 1)]
     jobs = [(rp, apg, runs) for rp in PARETO_RATE_P for apg in PARETO_ANGLE_P]
+    rp0, ap0 = _hand_set()
+    if rp0 not in PARETO_RATE_P or ap0 not in PARETO_ANGLE_P:
+        raise SystemExit(f"the grid must contain the hand-set point (rate P {rp0:g}, angle P {ap0:g})")
     with Pool(2) as pool:
         rows = pool.map(_pareto_row, jobs)
     base = next(r for rp, apg, g, r in rows if g is None)
-    print(f"hand-set: MC_ROLLRATE_P = MC_PITCHRATE_P = 20, MC_ROLL_P = MC_PITCH_P = 6.5; {len(runs)} runs (eth, iris)")
+    print(f"hand-set: MC_ROLLRATE_P = MC_PITCHRATE_P = {rp0:g}, MC_ROLL_P = MC_PITCH_P = {ap0:g}; {len(runs)} runs")
     tol = np.array([RESOLUTION[m] for m in METRICS])
     print(
         "| rate P | angle P | runs no worse on all 4 | within resolution | worst d hold RMS cm |"

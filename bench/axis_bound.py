@@ -37,6 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from recovery import axis_angle_deg, settle_time  # the recovery bench's axis metric, reused
 
 from autopilot.ftc.relaxed_hover import relaxed_hover_equilibrium
 from autopilot.ftc.spin_controller import SpinController
@@ -103,27 +104,16 @@ def fly_reference(v: VehicleParams, rotor: int, seed: int) -> Reference:
     k_sw = next(k for k in range(k_fault, len(lg.controller)) if lg.controller[k] == "mpc_spin")
     eq = relaxed_hover_equilibrium(v, (rotor - 1,), spin.config.rho)
     n = np.array(eq.n_frd)
-    ang = np.array([axis_angle_deg(np.array(q), n) for q in lg.quat_true[k_fault:]])
-    bad = np.nonzero(ang > 5.0)[0]
+    ang = axis_angle_deg(np.array(lg.quat_true[k_fault:]), n)
     return Reference(
         log=lg,
         k_fault=k_fault,
         switch_frames=k_sw - k_fault,
-        axis_settle_s=float(bad[-1] + 1) * DT_S if len(bad) else 0.0,
+        axis_settle_s=settle_time(np.arange(len(ang)) * DT_S, ang, 5.0),
         n_frd=n,
         spin_rad_s=eq.spin_rate_rad_s,
         rho=spin.config.rho,
     )
-
-
-def axis_angle_deg(q: Array, n_frd: Array) -> float:
-    """Angle [deg] between the body axis ``n_frd`` in NED and the world up."""
-    qw, qx, qy, qz = q
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
-    c = -(r20 * n_frd[0] + r21 * n_frd[1] + r22 * n_frd[2])
-    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
 def model(v: VehicleParams) -> ca.Function:
@@ -178,10 +168,11 @@ def _state(lg: FlightLog, k: int) -> Array:
     return np.r_[lg.pos_true[k], lg.vel_true[k], lg.quat_true[k], lg.omega_true[k], lg.rotor_speed[k]]
 
 
-def model_check(v: VehicleParams, ref: Reference, rotor: int, frames: int = 125) -> tuple[float, float]:
+def model_check(
+    v: VehicleParams, frame: ca.Function, ref: Reference, rotor: int, frames: int = 125
+) -> tuple[float, float]:
     """Replay the flown commands through the model from the fault: largest attitude error [deg]
     and body-rate error [rad/s] against the simulator's true states over ``frames`` frames."""
-    frame = model(v)
     x = _state(ref.log, ref.k_fault)
     att, rate = 0.0, 0.0
     for k in range(frames):
@@ -198,12 +189,13 @@ def model_check(v: VehicleParams, ref: Reference, rotor: int, frames: int = 125)
     return att, rate
 
 
-def solve(v: VehicleParams, ref: Reference, rotor: int, t_s: float, hold_s: float, targets: bool) -> Bound:
+def solve(
+    v: VehicleParams, frame: ca.Function, ref: Reference, rotor: int, t_s: float, hold_s: float, targets: bool
+) -> Bound:
     """Search commands keeping the axis within 5 deg over [t_s, t_s + hold_s] after the fault."""
     lg, kf, f0 = ref.log, ref.k_fault, rotor - 1
     n_frames = round((t_s + hold_s) / DT_S)
     k_s = round(t_s / DT_S)
-    frame = model(v)
     opti = ca.Opti()
     X = opti.variable(NX, n_frames + 1)
     U = opti.variable(v.n_rotors, n_frames)
@@ -275,7 +267,8 @@ def main() -> None:
     args = ap.parse_args()
     v = load_vehicle(args.vehicle)
     ref = fly_reference(v, args.rotor, args.seed)
-    att, rate = model_check(v, ref, args.rotor)
+    frame = model(v)
+    att, rate = model_check(v, frame, ref, args.rotor)
     print(
         f"{v.name}, rotor {args.rotor} lost at hover; rho {ref.rho:g}, n_bar {np.round(ref.n_frd, 3).tolist()}, "
         f"spin {ref.spin_rad_s:.1f} rad/s; window {args.hold:g} s"
@@ -295,7 +288,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|")
     for targets in (False, True):
         for t_s in args.ts:
-            b = solve(v, ref, args.rotor, t_s, args.hold, targets)
+            b = solve(v, frame, ref, args.rotor, t_s, args.hold, targets)
             print(
                 f"| {b.kind} | {b.t_s:.2f} | {'found' if b.found else 'not found'} | {b.worst_after_deg:.2f} |"
                 f" {b.max_tilt_before_deg:.0f} | {b.dz_m:+.2f} | {b.hmax_m:.2f} | {b.end_spin_rad_s:.1f} |"
