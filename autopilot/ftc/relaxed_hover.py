@@ -29,7 +29,8 @@ Definitions:
 
 Linearisation about the equilibrium: state ``(p, q, r, nu_x, nu_y, f_1..f_m)`` (deviations)
 where ``nu = R^T d - n_bar`` is the error of the desired world direction ``d`` (a unit vector,
-``(0, 0, -1)`` NED in hover) seen in the body frame, ``nu_z`` is eliminated through
+``(0, 0, -1)`` NED in hover) seen in the body frame (the controller feeds back
+:func:`axis_error`, equal to it to first order), ``nu_z`` is eliminated through
 ``n_bar . nu = 0``, and ``f_j`` are the actual forces of the m controlled rotors, lagging their
 commands with the motor time constant. Inputs: deviations of the commanded forces [N].
 With I_xx = I_yy the p, q coupling is ``a = ((I_yy - I_zz) r_bar + I_p sum(spin_i w_bar_i))/I_xx``
@@ -263,6 +264,28 @@ class SpinLinearModel:
     a_coupling_rad_s: float
     controllable: bool
     motor_tau_s: float
+
+
+def axis_error(d_body: Array, n_bar: Array) -> Array:
+    """Reduced-attitude error [-] of the primary axis ``n_bar`` from the desired direction
+    ``d_body`` (both unit vectors, body FRD): the part of ``d_body`` normal to ``n_bar``, scaled
+    so that its length is the angle between them [rad] (the rotation vector of the shortest turn
+    of ``n_bar`` onto ``d_body``, crossed with ``n_bar``).
+
+    To first order it is the chord ``d_body - n_bar`` the model is linearised in; unlike the
+    chord it keeps ``n_bar . nu = 0`` (the model's elimination of ``nu_z``) at any angle, and its
+    length grows with the angle up to 180 deg instead of peaking at 90 deg. At 180 deg (no
+    shortest turn) it points along the first of the model's basis directions."""
+    c = float(np.clip(d_body @ n_bar, -1.0, 1.0))
+    perp = d_body - c * n_bar
+    s = float(np.linalg.norm(perp))
+    theta = math.atan2(s, c)
+    if s < 1e-9:
+        if c > 0.0:
+            return perp
+        t0 = nu_basis(n_bar)[:, 0]
+        return theta * t0 / float(np.linalg.norm(t0))
+    return perp * (theta / s)
 
 
 def nu_basis(n_bar: Array) -> Array:

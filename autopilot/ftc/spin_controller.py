@@ -7,7 +7,8 @@ Structure (Mueller & D'Andrea's relaxed hover, report chapter 5's MPC as the inn
   ``tilt_limit_deg``); landing: descend at ``land_speed_m_s``, then cut to minimum thrust at
   touchdown;
 * inner loop: :class:`~autopilot.ftc.mpc.LaguerreMpc` on the linearised spinning model
-  (:func:`~autopilot.ftc.relaxed_hover.linearise`), regulating ``nu = R^T d - n_bar`` to zero and
+  (:func:`~autopilot.ftc.relaxed_hover.linearise`), regulating the axis error ``nu``
+  (:func:`~autopilot.ftc.relaxed_hover.axis_error`, ``R^T d - n_bar`` to first order) to zero and
   the summed rotor force to the outer loop's thrust, with the rotor-force limits as hard
   constraints at the constraint points of the horizon.
 
@@ -28,7 +29,7 @@ from scipy.signal import cont2discrete
 
 from autopilot.control_types import FlightState, PositionSetpoint
 from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName
-from autopilot.ftc.relaxed_hover import RelaxedHoverEquilibrium, linearise, relaxed_hover_equilibrium
+from autopilot.ftc.relaxed_hover import RelaxedHoverEquilibrium, axis_error, linearise, relaxed_hover_equilibrium
 from ftc_common.rotation import quat_to_dcm
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -249,7 +250,7 @@ class SpinController:
         d, thrust_along = self._outer(state, sp, dt)
         R = quat_to_dcm(np.array(state.quat_wxyz))
         d_body = R.T @ d
-        nu = d_body - self._n_bar
+        nu = axis_error(d_body, self._n_bar)
         omega = np.array(state.omega_frd_rad_s)
         # total rotor force wanted: the thrust along n_bar divided by its projection
         f_sum_des = thrust_along / max(-self._n_bar[2], 1e-3)
@@ -313,7 +314,7 @@ class SpinController:
         self._u_prev = self._f_hat - self._f_bar
         d, _ = self._outer(state, sp, 0.0)
         R = quat_to_dcm(np.array(state.quat_wxyz))
-        self._x_prev = self._model_state(np.array(state.omega_frd_rad_s), R.T @ d - self._n_bar)
+        self._x_prev = self._model_state(np.array(state.omega_frd_rad_s), axis_error(R.T @ d, self._n_bar))
 
     def _spinup_thrust(self, st: FlightState, sp: PositionSetpoint, f_sum_des: float) -> float:
         """Transition right after the loss: while the spin is still below ``spinup_frac`` of

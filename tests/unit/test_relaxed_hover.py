@@ -9,6 +9,7 @@ import pytest
 
 from autopilot.ftc.relaxed_hover import (
     angular_acceleration,
+    axis_error,
     linearise,
     nu_basis,
     relaxed_hover_equilibrium,
@@ -156,3 +157,27 @@ def test_bad_failure_sets_are_refused() -> None:
         relaxed_hover_equilibrium(v, (4,))
     with pytest.raises(ValueError, match="rho"):
         relaxed_hover_equilibrium(v, (0,), rho=1.5)
+
+
+def test_axis_error_is_the_angle_along_the_normal_and_the_chord_to_first_order() -> None:
+    """The fed-back axis error: normal to n_bar at every angle, as long as the angle itself
+    (up to 180 deg), equal to the linearised model's chord R^T d - n_bar for small angles."""
+    rng = np.random.default_rng(5)
+    n_bar = np.array(relaxed_hover_equilibrium(load_vehicle("eth"), (0,), 0.2).n_frd)
+    for ang_deg in (0.5, 10.0, 60.0, 90.0, 135.0, 179.0):
+        for _ in range(5):
+            # a unit vector ang_deg away from n_bar in a random direction
+            w = np.cross(n_bar, rng.normal(size=3))
+            w /= np.linalg.norm(w)
+            a = math.radians(ang_deg)
+            d = math.cos(a) * n_bar + math.sin(a) * w
+            nu = axis_error(d, n_bar)
+            assert abs(float(nu @ n_bar)) < 1e-12
+            assert float(np.linalg.norm(nu)) == pytest.approx(a, rel=1e-9)
+            assert float(nu @ w) > 0.0  # points towards d
+            if ang_deg < 1.0:
+                assert np.allclose(nu, d - n_bar, atol=a * a)
+    assert np.allclose(axis_error(n_bar, n_bar), 0.0)
+    flipped = axis_error(-n_bar, n_bar)
+    assert float(np.linalg.norm(flipped)) == pytest.approx(math.pi)
+    assert abs(float(flipped @ n_bar)) < 1e-12
