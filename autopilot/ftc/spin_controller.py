@@ -21,7 +21,7 @@ Times: ``FlightState.time_us`` [us], ``dt_s`` [s]. Frames: NED world, FRD body.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -58,7 +58,10 @@ class SpinConfig:
     ``spinup_climb_max_m_s`` or more than ``spinup_alt_over_m`` above the set point; below a
     thrust-to-weight of ``spinup_low_tw`` only ``spinup_low_tw_frac`` of it (control margin),
     and the horizontal loop is softened: velocity gain times ``low_tw_vel_gain_scale``,
-    acceleration at most ``low_tw_acc_h_max_m_s2``.
+    acceleration at most ``low_tw_acc_h_max_m_s2``;
+    thrust_cap_frac: the summed-force set point is at most this fraction of the equilibrium's
+    available thrust (its force distribution scaled until the largest reaches the rotor limit),
+    ``low_tw_thrust_cap_frac`` below a thrust-to-weight of ``spinup_low_tw`` (control margin).
     """
 
     rho: float = 0.2
@@ -96,6 +99,8 @@ class SpinConfig:
     spinup_low_tw: float = 1.5
     spinup_low_tw_frac: float = 0.7
     low_tw_vel_gain_scale: float = 0.7
+    thrust_cap_frac: float = 1.0
+    low_tw_thrust_cap_frac: float = 0.9
     low_tw_acc_h_max_m_s2: float = 3.0
     hildreth_max_iter: int = 1000
 
@@ -106,7 +111,8 @@ class SpinOutput:
     commanded forces [N], the desired primary-axis direction (NED, unit), the QP's wall solve
     time [s] (instrumentation only), its status, whether the QP's first move fell outside the
     rotor-force limits (``qp_excess_n``: by how much [N]; the commands sent are clipped into the
-    limits), and the mode ("mpc" | "descent" | "landed")."""
+    limits), the mode ("mpc" | "descent" | "landed") and the summed-force set point the MPC
+    tracked [N] (``thrust_sp_n``)."""
 
     speed_cmd_rad_s: tuple[float, ...]
     forces_n: tuple[float, ...]
@@ -117,6 +123,7 @@ class SpinOutput:
     mode: str
     axis_error_deg: float = field(default=0.0)
     qp_excess_n: float = field(default=0.0)
+    thrust_sp_n: float = field(default=0.0)
 
 
 class SpinController:
@@ -176,6 +183,8 @@ class SpinController:
         low_tw = eq.thrust_to_weight < config.spinup_low_tw
         top = config.spinup_thrust_frac
         self._boost_frac = min(top, config.spinup_low_tw_frac) if low_tw else top
+        cap = min(config.thrust_cap_frac, config.low_tw_thrust_cap_frac) if low_tw else config.thrust_cap_frac
+        self._f_sum_cap = cap * eq.thrust_available_n if eq.feasible else math.inf
         self._kd_h = config.pos_kd * (config.low_tw_vel_gain_scale if low_tw else 1.0)
         self._a_h_max = min(config.acc_h_max_m_s2, config.low_tw_acc_h_max_m_s2) if low_tw else config.acc_h_max_m_s2
 
@@ -260,7 +269,9 @@ class SpinController:
         if self._mode == "descent":
             f_sum_des = float(np.sum(self._f_bar))
         else:
-            f_sum_des = self._spinup_thrust(state, sp, f_sum_des)
+            # never ask for more than the rotors can give: a set point above it only makes the
+            # thrust error outweigh the axis error in the QP (all rotors at their limit, no torque)
+            f_sum_des = min(self._spinup_thrust(state, sp, f_sum_des), self._f_sum_cap)
         if sp.landing and not self._touched_down:
             # touchdown: no longer sinking although the descent is commanded, for 0.1 s, within
             # 0.5 m of the home height
@@ -288,7 +299,8 @@ class SpinController:
         # motor-lag model of the delivered force (first order, exact discretisation)
         alpha = 1.0 - math.exp(-dt / self._tau_m)
         self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
-        return self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess)
+        out = self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess)
+        return replace(out, thrust_sp_n=float(f_sum_des))
 
     def _model_state(self, omega: Array, nu: Array) -> Array:
         """The MPC model's state: body-rate deviations from the equilibrium's, the reduced

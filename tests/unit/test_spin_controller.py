@@ -223,6 +223,28 @@ def test_prime_starts_the_force_model_at_the_commanded_forces() -> None:
     assert ctrl.modelled_forces_n != pytest.approx(eq_forces)
 
 
+@pytest.mark.parametrize("vehicle, cap", [("eth", 1.0), ("iris", 0.9)])
+def test_thrust_set_point_never_exceeds_what_the_rotors_can_give(vehicle: str, cap: float) -> None:
+    """Sinking fast with the axis 50 deg off, the outer loop asks for far more than the rotors
+    have; the MPC then tracks the available thrust (``low_tw_thrust_cap_frac`` of it below
+    T/W 1.5: iris), not the demand, so the thrust error cannot outweigh the axis error."""
+    v = load_vehicle(vehicle)
+    rho = 0.9 if vehicle == "iris" else 0.2
+    ctrl = SpinController(v, (0,), SpinConfig(rho=rho))
+    eq = ctrl.equilibrium
+    assert eq.feasible and (eq.thrust_to_weight < 1.5) == (vehicle == "iris")
+    tilt = math.radians(50.0)
+    quat = (math.cos(tilt / 2), math.sin(tilt / 2), 0.0, 0.0)
+    st = FlightState(1_000_000, quat, eq.omega_frd_rad_s, (0.0, 0.0, -10.0), (0.0, 0.0, 3.0), (0.0, 0.0, -9.81))
+    out = ctrl.update(st, PositionSetpoint((0.0, 0.0, -10.0)), 0.004)
+    assert out.thrust_sp_n == pytest.approx(cap * eq.thrust_available_n, rel=1e-9)
+    # a small demand (level, at rest, at the set point, spun up) is tracked as it is
+    level = (1.0, 0.0, 0.0, 0.0)
+    calm = FlightState(1_004_000, level, eq.omega_frd_rad_s, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, -9.81))
+    out = ctrl.update(calm, PositionSetpoint((0.0, 0.0, -10.0)), 0.004)
+    assert out.thrust_sp_n < 0.9 * cap * eq.thrust_available_n
+
+
 def test_complete_loss_hands_over_to_the_spin_controller_on_the_first_detection() -> None:
     """With FTC_SPIN_LAM = 0.4 the detector's first estimate of a rotor that is off (about 0.3,
     the motor still spinning down) already switches: no frame is flown on the partial allocator."""
