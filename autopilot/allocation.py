@@ -138,9 +138,7 @@ class Allocator:
         if not all(math.isfinite(x) for x in (t_d, tx_d, ty_d, tz_d)):
             t_d, tx_d, ty_d, tz_d = (0.0 if not math.isfinite(x) else x for x in (t_d, tx_d, ty_d, tz_d))
         yaw_ctrl = bool(np.any(np.abs(st.c) > _EPS))
-        u_act, sacrificed = _solve(
-            st.p3, st.c, t_d, tx_d, ty_d, tz_d, self._u_min, self._u_max, keep_yaw, yaw_ctrl
-        )
+        u_act, sacrificed = _solve(st.p3, st.c, t_d, tx_d, ty_d, tz_d, self._u_min, self._u_max, keep_yaw, yaw_ctrl)
         u = np.full(self._n, self._u_min)
         u[st.active] = u_act
         w = np.sqrt(u)

@@ -82,8 +82,7 @@ CASCADE: tuple[LoopName, ...] = ("roll_rate", "pitch_rate", "yaw_rate", "roll", 
 _RATE_LOOPS: frozenset[str] = frozenset({"roll_rate", "pitch_rate", "yaw_rate"})
 
 COMPLETE_LOSS_REFUSAL = (
-    "relay test needs a stabilising proportional controller; "
-    "a control input is sacrificed after a complete rotor loss"
+    "relay test needs a stabilising proportional controller; a control input is sacrificed after a complete rotor loss"
 )
 
 
@@ -366,9 +365,7 @@ class AutotuneSession:
         self._phase_start_us = time_us
         texts.append((Severity.INFO, f"Autotune: relay on {loop}"))
 
-    def _relay_step(
-        self, time_us: int, meas: TuneMeasurement, texts: list[tuple[Severity, str]]
-    ) -> TuneCommand:
+    def _relay_step(self, time_us: int, meas: TuneMeasurement, texts: list[tuple[Severity, str]]) -> TuneCommand:
         c = self.config
         rel = self._relay
         assert rel is not None
@@ -434,8 +431,7 @@ class AutotuneSession:
         texts.append(
             (
                 Severity.INFO,
-                f"Autotune {loop}: P={d.p:.3g} I={d.i:.3g} PM={m.phase_margin_deg:.0f} "
-                f"GM={m.gain_margin_db:.1f}dB",
+                f"Autotune {loop}: P={d.p:.3g} I={d.i:.3g} PM={m.phase_margin_deg:.0f} GM={m.gain_margin_db:.1f}dB",
             )
         )
         if rate and model.residual > 0.5:  # an angle plant (closed rate loop + 1/s) is only near-IPDT

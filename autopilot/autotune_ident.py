@@ -162,9 +162,7 @@ def identify_relay(
             step = 2.0 * math.pi / w
             d = d + step * round((d_ref - d) / step)
         estimates.append(
-            HarmonicEstimate(
-                harmonic=harm, omega_rad_s=w, gain=w * abs(G), delay_s=d, input_amplitude=2.0 * abs(ub)
-            )
+            HarmonicEstimate(harmonic=harm, omega_rad_s=w, gain=w * abs(G), delay_s=d, input_amplitude=2.0 * abs(ub))
         )
         g_est.append(G)
     if not estimates or estimates[0].harmonic != 1:

@@ -318,9 +318,7 @@ class GcsLink:
             for i, peer in enumerate(list(self._peers.values())):
                 self._send(m, peer, tap=i == 0)
 
-    def complete_command(
-        self, command_id: int, result: AckResult, text: str = "", result_param2: int = 0
-    ) -> int:
+    def complete_command(self, command_id: int, result: AckResult, text: str = "", result_param2: int = 0) -> int:
         """Finish every pending command ``command_id``: ack each originator with ``result``.
         Returns how many were acked."""
         done = [p for p in self._pending if p.command == command_id]
@@ -535,9 +533,7 @@ class GcsLink:
     def _text_severity(result: AckResult) -> Severity:
         return Severity.INFO if result in (AckResult.ACCEPTED, AckResult.IN_PROGRESS) else Severity.WARNING
 
-    def _link_command(
-        self, cmd: int, params: tuple[float, ...], peer: _Peer, src: tuple[int, int]
-    ) -> AckResult:
+    def _link_command(self, cmd: int, params: tuple[float, ...], peer: _Peer, src: tuple[int, int]) -> AckResult:
         p1, p2 = params[0], params[1]
         if cmd == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._send(streams.autopilot_version(self.sysid), peer)
@@ -578,18 +574,14 @@ class GcsLink:
             self._send(m, peer)
         return AckResult.ACCEPTED
 
-    def _send_ack(
-        self, peer: _Peer, cmd: int, result: AckResult, src: tuple[int, int], result_param2: int = 0
-    ) -> None:
+    def _send_ack(self, peer: _Peer, cmd: int, result: AckResult, src: tuple[int, int], result_param2: int = 0) -> None:
         self._send(M.MAVLink_command_ack_message(cmd, int(result), 0, result_param2, src[0], src[1]), peer)
 
     # ------------------------------------------------------------------ parameters
     def _param_value_msg(self, index: int) -> MAVLink_message:
         p = self.params.by_index(index)
         raw = encode_param_value(self.params.get(p.name), p.type)
-        return M.MAVLink_param_value_message(
-            p.name.encode("ascii"), raw, int(p.type), len(self.params), index
-        )
+        return M.MAVLink_param_value_message(p.name.encode("ascii"), raw, int(p.type), len(self.params), index)
 
     def _param_error(self, m: MAVLink_message, peer: _Peer, name: str, index: int, error: int) -> None:
         self._send(
@@ -724,11 +716,7 @@ class GcsLink:
             ):
                 del self._peers[addr]
                 log.info("%s link: client %s:%d timed out", self.name, addr[0], addr[1])
-        stale = [
-            k
-            for k, r in self._recent.items()
-            if wall_s - r.wall_s > 10 * self.dedup_window_s and not r.pending
-        ]
+        stale = [k for k, r in self._recent.items() if wall_s - r.wall_s > 10 * self.dedup_window_s and not r.pending]
         for k in stale:
             del self._recent[k]
         for p in [p for p in self._pending if wall_s - p.wall_s > self.pending_timeout_s]:

@@ -178,9 +178,7 @@ class MAVLink_esc_status_message(mavlink2.MAVLink_message):  # noqa: N801 (pymav
         self.current = current
 
     def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
-        payload = self.unpacker.pack(
-            self.time_usec, *self.rpm[:4], *self.voltage[:4], *self.current[:4], self.index
-        )
+        payload = self.unpacker.pack(self.time_usec, *self.rpm[:4], *self.voltage[:4], *self.current[:4], self.index)
         return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
 
 

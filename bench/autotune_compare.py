@@ -84,10 +84,7 @@ def describing_function_estimate(
 
 def table_identification() -> None:
     print("## 1. Identification of K = 1.3, d = 24 ms (relay a = 0.3, 1 s after 0.5 s settling)")
-    print(
-        "| arrangement | sample rate Hz | gyro noise rad/s | K FFT err % | d FFT err % "
-        "| K DF err % | d DF err % |"
-    )
+    print("| arrangement | sample rate Hz | gyro noise rad/s | K FFT err % | d FFT err % | K DF err % | d DF err % |")
     print("|---|---|---|---|---|---|---|")
     K, d = 1.3, 0.024
     for k_t, name in ((None, "bare relay"), (10.0, "P loop K_T=10")):
@@ -110,10 +107,7 @@ def table_identification() -> None:
 
 def table_noise_periods() -> None:
     print("## 2. FFT identification error, P loop K_T = 10 at 250 Hz, hysteresis 0.01, 20 seeds")
-    print(
-        "| gyro noise rad/s | periods | K mean abs err % | K max abs err % "
-        "| d mean abs err % | d max abs err % |"
-    )
+    print("| gyro noise rad/s | periods | K mean abs err % | K max abs err % | d mean abs err % | d max abs err % |")
     print("|---|---|---|---|---|---|")
     K, d, h = 1.3, 0.024, 1 / 250
     for noise in (0.001, 0.003, 0.01):
@@ -257,9 +251,7 @@ def table_session() -> None:
         session = AutotuneSession(cfg, start)
         cmd, t = fly_linear(session, true_k, seed=3)
         if not cmd.success or cmd.new_gains is None:
-            print(
-                f"| {start_name} | simc | {beta:g} | no: {session.failure_reason} | {t:.1f} | | | | | | | |"
-            )
+            print(f"| {start_name} | simc | {beta:g} | no: {session.failure_reason} | {t:.1f} | | | | | | | |")
             continue
         g = cmd.new_gains
         for loop, r in session.results.items():

@@ -15,9 +15,7 @@ from ftc_common.vehicle import load_vehicle
 
 
 def main() -> None:
-    print(
-        "| preset | rotor | lambda threshold | allocator at +0.005 (yaw kept) | at -0.005 (yaw sacrificed) |"
-    )
+    print("| preset | rotor | lambda threshold | allocator at +0.005 (yaw kept) | at -0.005 (yaw sacrificed) |")
     print("|---|---|---|---|---|")
     for name in ("eth", "iris"):
         v = load_vehicle(name)

@@ -194,9 +194,7 @@ def of_type(msgs: list[MAVLink_message], name: str) -> list[MAVLink_message]:
     return [m for m in msgs if m.get_type() == name]
 
 
-def cmd_long(
-    command: int, *params: float, target: int = 1, comp: int = 1, confirmation: int = 0
-) -> MAVLink_message:
+def cmd_long(command: int, *params: float, target: int = 1, comp: int = 1, confirmation: int = 0) -> MAVLink_message:
     p = list(params) + [0.0] * (7 - len(params))
     return M.MAVLink_command_long_message(target, comp, command, confirmation, *p)
 
@@ -239,9 +237,7 @@ def test_param_list_is_paced_over_several_polls(rig: Rig) -> None:
 
 def test_param_read_by_name_and_by_index(rig: Rig) -> None:
     c = rig.client()
-    by_name = of_type(
-        rig.exchange(c, M.MAVLink_param_request_read_message(1, 1, b"MC_ROLL_P", -1)), "PARAM_VALUE"
-    )
+    by_name = of_type(rig.exchange(c, M.MAVLink_param_request_read_message(1, 1, b"MC_ROLL_P", -1)), "PARAM_VALUE")
     assert len(by_name) == 1 and by_name[0].param_id == "MC_ROLL_P"
     assert by_name[0].param_value == pytest.approx(rig.params.get("MC_ROLL_P"))
     idx = rig.params.index_of("FTC_MPC_NP")
@@ -485,9 +481,7 @@ def test_two_clients_are_answered_on_their_own_addresses(rig: Rig) -> None:
     assert ack.target_system == 255 and ack.target_component == 190
     assert set(rig.link.clients()) == {a.addr, b.addr}
     rig.step(1)  # both receive the stream
-    assert of_type(a.recv_all(timeout_s=0.05), "HEARTBEAT") and of_type(
-        b.recv_all(timeout_s=0.05), "HEARTBEAT"
-    )
+    assert of_type(a.recv_all(timeout_s=0.05), "HEARTBEAT") and of_type(b.recv_all(timeout_s=0.05), "HEARTBEAT")
 
 
 # ---------------------------------------------------------------- robustness
@@ -612,12 +606,7 @@ def test_mission_protocol_is_empty(rig: Rig) -> None:
     c = rig.client()
     for mtype in (0, 1, 2):
         cnt = of_type(rig.exchange(c, M.MAVLink_mission_request_list_message(1, 1, mtype)), "MISSION_COUNT")
-        assert (
-            len(cnt) == 1
-            and cnt[0].count == 0
-            and cnt[0].mission_type == mtype
-            and cnt[0].target_system == 255
-        )
+        assert len(cnt) == 1 and cnt[0].count == 0 and cnt[0].mission_type == mtype and cnt[0].target_system == 255
     up = of_type(rig.exchange(c, M.MAVLink_mission_count_message(1, 1, 3, 0)), "MISSION_ACK")
     assert up[0].type == M.MAV_MISSION_UNSUPPORTED
     clr = of_type(rig.exchange(c, M.MAVLink_mission_clear_all_message(1, 1, 0)), "MISSION_ACK")

@@ -26,9 +26,7 @@ def test_recursion_equals_impulse_response_of_z_transforms(a: float) -> None:
     impulse[0] = 1.0
     for i in range(1, n + 1):
         num, den = laguerre_transfer_function(a, i)
-        np.testing.assert_allclose(
-            seq[:, i - 1], lfilter(num, den, impulse), rtol=0, atol=1e-10
-        )  # rounding only
+        np.testing.assert_allclose(seq[:, i - 1], lfilter(num, den, impulse), rtol=0, atol=1e-10)  # rounding only
 
 
 @pytest.mark.parametrize("a", [0.2, 0.5, 0.8])

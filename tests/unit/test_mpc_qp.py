@@ -109,9 +109,7 @@ def test_hildreth_returns_unconstrained_optimum_when_feasible() -> None:
     np.testing.assert_allclose(res.x, [1.0, 1.0])
 
 
-def _closed_loop(
-    solver: str, steps: int = 400
-) -> tuple[list[np.ndarray], list[tuple], np.ndarray, LaguerreMpc]:
+def _closed_loop(solver: str, steps: int = 400) -> tuple[list[np.ndarray], list[tuple], np.ndarray, LaguerreMpc]:
     Am, Bm, Cm = _plant()
     cfg = MpcConfig(
         (0.5, 0.5),

@@ -132,9 +132,7 @@ def test_linear_model_matches_numerical_jacobian(failed: tuple[int, ...]) -> Non
     assert a * (a + om0[2]) ** 2 != 0.0
     ixx, iyy, izz = v.inertia_kg_m2
     spins = np.array([r.spin for r in v.rotors])
-    expected_a = (
-        (iyy - izz) * om0[2] + v.prop_inertia_kg_m2 * float(spins @ np.array(eq.speeds_rad_s))
-    ) / ixx
+    expected_a = ((iyy - izz) * om0[2] + v.prop_inertia_kg_m2 * float(spins @ np.array(eq.speeds_rad_s))) / ixx
     assert a == pytest.approx(expected_a)
 
 
