@@ -25,7 +25,7 @@ differences above). "not found" is the optimiser's failure from the flown trajec
 initial guess, not a proof that no such trajectory exists.
 
     python -m pip install -e '.[bound]'
-    python bench/axis_bound.py [--rotor 1] [--ts 1.0 0.9 0.8 0.7 0.6] [--hold 1.0]
+    python bench/axis_bound.py [--vehicle eth] [--rotor 1] [--ts 1.0 0.9 0.8 0.7 0.6] [--hold 1.0] [--targets-only]
 """
 
 from __future__ import annotations
@@ -264,6 +264,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--ts", type=float, nargs="*", default=[1.0, 0.9, 0.8, 0.7, 0.6])
     ap.add_argument("--hold", type=float, default=1.0, help="length of the window the axis must stay in [s]")
+    ap.add_argument("--targets-only", action="store_true", help="skip the 'axis only, oracle' rows")
     args = ap.parse_args()
     v = load_vehicle(args.vehicle)
     ref = fly_reference(v, args.rotor, args.seed)
@@ -286,7 +287,7 @@ def main() -> None:
         " dz m | hmax m | spin at end rad/s | solve s |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    for targets in (False, True):
+    for targets in (True,) if args.targets_only else (False, True):
         for t_s in args.ts:
             b = solve(v, frame, ref, args.rotor, t_s, args.hold, targets)
             print(
