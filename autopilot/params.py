@@ -163,7 +163,7 @@ PARAM_TABLE: tuple[ParamDef, ...] = (
     _p("FTC_STRATEGY", _I, 0, 0, 1, "", "Spinning controller: 0 MPC, 1 PI"),
     _p("FTC_MPC_NP", _I, 50, 5, 200, "", "MPC prediction horizon (steps)"),
     _p("FTC_MPC_NL", _I, 5, 1, 20, "", "Laguerre terms per input"),
-    _p("FTC_MPC_A", _F, 0.7, 0.0, 0.99, "", "Laguerre pole"),
+    _p("FTC_MPC_A", _F, 0.5, 0.0, 0.99, "", "Laguerre pole"),
     _p("FTC_MPC_SOLVER", _I, 0, 0, 1, "", "QP solver: 0 OSQP, 1 Hildreth"),
     _p("FTC_MPC_TILT", _F, 25.0, 1.0, 60.0, "deg", "Maximum tilt of the spinning controller"),
     _p("FTC_POS_P", _F, 2.0, 0.0, 20.0, "1/s^2", "Spinning FTC horizontal position gain"),

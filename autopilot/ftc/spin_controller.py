@@ -68,7 +68,7 @@ class SpinConfig:
     dt_s: float = 0.004
     mpc_np: int = 50
     mpc_n: int = 5
-    mpc_a: float = 0.7
+    mpc_a: float = 0.5
     mpc_r_l: float = 1e-3
     q_nu: float = 1.0
     q_thrust: float = 0.02

@@ -121,7 +121,7 @@ def test_single_rotor_loss_in_hover_spins_holds_position_and_lands(hover_loss: d
 @pytest.mark.xfail(
     strict=True,
     reason="target not reached (bench/recovery.py --seeds 2, eth, rotors 1-4, gusts 0.5 m/s): the primary "
-    "axis settles within 5 deg of the vertical after 1.03-1.04 s (target 1 s): it tumbles ~50-70 deg while the "
+    "axis settles within 5 deg of the vertical after 1.02-1.05 s (target 1 s): it tumbles ~50-70 deg while the "
     "spin builds up (the opposite rotor's idle force cannot be balanced until the spin coupling holds it) and "
     "comes back on the second swing of the nutation; bench/axis_bound.py finds 0.70 s reachable",
 )
@@ -228,7 +228,8 @@ def test_iris_single_loss_states_at_switch_time_whether_it_can_hold(iris_loss: d
     strict=True,
     reason="target not reached (bench/recovery.py --seeds 2, rotors 1, 2): the autopilot raises rho to 0.9 to "
     "keep the spin (28 rad/s) inside the gyro range, says so and announces a ~2.1 s spin-up (T/W 1.39); the "
-    "spin-up costs 1.1-1.7 m of height before it climbs back and holds",
+    "spin-up costs 1.1-1.5 m of height before it climbs back and holds (bench/axis_bound.py --vehicle iris finds "
+    "a spin-up within 0.5 m)",
 )
 def test_iris_that_says_it_can_hold_keeps_its_altitude(iris_loss: dict[str, Any]) -> None:
     assert any(tx.startswith("FTC: motor 1 lost") for tx in iris_loss["texts"]), "iris did not claim it can hold"
