@@ -221,9 +221,9 @@ class LaguerreMpc:
         else:
             raise ValueError(f"unknown solver {config.solver!r} (osqp|hildreth)")
 
-    def _bounds(self, x: Array, u_prev: Array) -> tuple[Array, Array]:
+    def _bounds(self, x: Array, u_prev: Array, u_max: Array | None = None) -> tuple[Array, Array]:
         lo_u = np.tile(self.u_min - u_prev, self._n_pts)
-        hi_u = np.tile(self.u_max - u_prev, self._n_pts)
+        hi_u = np.tile((self.u_max if u_max is None else u_max) - u_prev, self._n_pts)
         cx = self._CA_pow @ x
         return np.concatenate([lo_u, self._y_lo - cx]), np.concatenate([hi_u, self._y_hi - cx])
 
@@ -233,12 +233,16 @@ class LaguerreMpc:
         lo, hi = self._bounds(x, u_prev)
         return 2.0 * self.Omega, 2.0 * self.Psi @ x, self.A_con, lo, hi
 
-    def solve(self, x: Array, u_prev: Array) -> MpcSolution:
-        """Optimal first move for augmented state ``x`` = [dx_m; y - r] and last input ``u_prev``."""
+    def solve(self, x: Array, u_prev: Array, u_max: Array | None = None) -> MpcSolution:
+        """Optimal first move for augmented state ``x`` = [dx_m; y - r] and last input ``u_prev``.
+
+        ``u_max`` replaces the upper input limit for this solve only (it must not lie below
+        ``u_min``); violations are then judged against it."""
         x = np.asarray(x, dtype=float)
         u_prev = np.asarray(u_prev, dtype=float)
+        top = self.u_max if u_max is None else np.maximum(np.asarray(u_max, dtype=float), self.u_min)
         qv = 2.0 * self.Psi @ x
-        lo, hi = self._bounds(x, u_prev)
+        lo, hi = self._bounds(x, u_prev, top)
         t0 = time.perf_counter()
         if self._osqp is not None:
             self._osqp.update(q=qv, l=lo, u=hi)
@@ -259,7 +263,7 @@ class LaguerreMpc:
         du = self.L0 @ eta
         u_now = u_prev + du
         span = np.maximum(self.u_max - self.u_min, 1e-12)
-        viol = bool(np.any(u_now < self.u_min - 1e-4 * span) or np.any(u_now > self.u_max + 1e-4 * span))
-        excess = float(max(0.0, np.max(self.u_min - u_now), np.max(u_now - self.u_max)))
+        viol = bool(np.any(u_now < self.u_min - 1e-4 * span) or np.any(u_now > top + 1e-4 * span))
+        excess = float(max(0.0, np.max(self.u_min - u_now), np.max(u_now - top)))
         cost = float(eta @ self.Omega @ eta + 2.0 * eta @ self.Psi @ x)
         return MpcSolution(du, u_now, eta, status, iters, dt, viol, cost, excess)

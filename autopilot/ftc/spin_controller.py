@@ -61,7 +61,9 @@ class SpinConfig:
     acceleration at most ``low_tw_acc_h_max_m_s2``;
     thrust_cap_frac: the summed-force set point is at most this fraction of the equilibrium's
     available thrust (its force distribution scaled until the largest reaches the rotor limit),
-    ``low_tw_thrust_cap_frac`` below a thrust-to-weight of ``spinup_low_tw`` (control margin).
+    ``low_tw_thrust_cap_frac`` below a thrust-to-weight of ``spinup_low_tw`` (control margin);
+    spinup_opp_*: while the spin is below ``spinup_opp_frac`` of the equilibrium rate, the rotor
+    opposite the lost one gives at most its idle force plus ``spinup_opp_margin_n`` [N].
     """
 
     rho: float = 0.2
@@ -101,6 +103,8 @@ class SpinConfig:
     low_tw_vel_gain_scale: float = 0.7
     thrust_cap_frac: float = 1.0
     low_tw_thrust_cap_frac: float = 0.9
+    spinup_opp_frac: float = 0.2
+    spinup_opp_margin_n: float = 0.3
     low_tw_acc_h_max_m_s2: float = 3.0
     hildreth_max_iter: int = 1000
 
@@ -184,6 +188,12 @@ class SpinController:
         top = config.spinup_thrust_frac
         self._boost_frac = min(top, config.spinup_low_tw_frac) if low_tw else top
         cap = min(config.thrust_cap_frac, config.low_tw_thrust_cap_frac) if low_tw else config.thrust_cap_frac
+        # single loss: index (among the controlled rotors) of the one opposite the lost rotor
+        self._opposite: int | None = None
+        if len(self.failed) == 1:
+            spin_lost = model.rotors[self.failed[0]].spin
+            same = [k for k, j in enumerate(self.controlled) if model.rotors[j].spin == spin_lost]
+            self._opposite = same[0] if len(same) == 1 else None
         self._f_sum_cap = cap * eq.thrust_available_n if eq.feasible else math.inf
         self._kd_h = config.pos_kd * (config.low_tw_vel_gain_scale if low_tw else 1.0)
         self._a_h_max = min(config.acc_h_max_m_s2, config.low_tw_acc_h_max_m_s2) if low_tw else config.acc_h_max_m_s2
@@ -290,8 +300,9 @@ class SpinController:
         frac = abs(float(omega[2]) / self._omega_bar[2]) if abs(self._omega_bar[2]) > 1e-6 else 1.0
         self._active = int(np.argmin([abs(frac - f) for f in self._sched]))
         self.mpc = self._mpcs[self._active]
-        sol = self.mpc.solve(x_aug, self._u_prev)
-        u = np.clip(sol.u_now, self._u_min, self._u_max)
+        u_top = self._spinup_u_max(omega)
+        sol = self.mpc.solve(x_aug, self._u_prev, u_top)
+        u = np.clip(sol.u_now, self._u_min, u_top)
         if not np.all(np.isfinite(u)):
             u = self._u_prev.copy()
         self._u_prev = u
@@ -301,6 +312,23 @@ class SpinController:
         self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
         out = self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess)
         return replace(out, thrust_sp_n=float(f_sum_des))
+
+    def _spinup_u_max(self, omega: Array) -> Array:
+        """Upper force-deviation limits [N] for this step: while the spin is below
+        ``spinup_opp_frac`` of the equilibrium rate, the rotor opposite the lost one (same spin
+        direction) may give at most its idle force plus ``spinup_opp_margin_n``. Its torque
+        then opposes the spin-up least (the fastest spin-up, as the trajectory optimiser's
+        does), and the pitch torque it would add while the spin cannot balance it yet stays
+        small."""
+        c = self.config
+        if self._opposite is None or c.spinup_opp_frac <= 0.0 or abs(self._omega_bar[2]) < 1e-6:
+            return self._u_max
+        if abs(float(omega[2]) / self._omega_bar[2]) >= c.spinup_opp_frac:
+            return self._u_max
+        top = self._u_max.copy()
+        j = self._opposite
+        top[j] = min(top[j], self.model.rotor_force_min_n + c.spinup_opp_margin_n - self._f_bar[j])
+        return top
 
     def _model_state(self, omega: Array, nu: Array) -> Array:
         """The MPC model's state: body-rate deviations from the equilibrium's, the reduced

@@ -228,7 +228,7 @@ def test_iris_single_loss_states_at_switch_time_whether_it_can_hold(iris_loss: d
     strict=True,
     reason="target not reached (bench/recovery.py --seeds 2, rotors 1, 2): the autopilot raises rho to 0.9 to "
     "keep the spin (28 rad/s) inside the gyro range, says so and announces a ~2.1 s spin-up (T/W 1.39); the "
-    "spin-up costs 1.1-1.5 m of height before it climbs back and holds (bench/axis_bound.py --vehicle iris finds "
+    "spin-up costs 0.9-1.1 m of height before it climbs back and holds (bench/axis_bound.py --vehicle iris finds "
     "a spin-up within 0.5 m)",
 )
 def test_iris_that_says_it_can_hold_keeps_its_altitude(iris_loss: dict[str, Any]) -> None:

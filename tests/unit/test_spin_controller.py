@@ -245,6 +245,31 @@ def test_thrust_set_point_never_exceeds_what_the_rotors_can_give(vehicle: str, c
     assert out.thrust_sp_n < 0.9 * cap * eq.thrust_available_n
 
 
+@pytest.mark.parametrize("vehicle, rho", [("eth", 0.2), ("iris", 0.9)])
+def test_opposite_rotor_stays_near_idle_until_the_spin_builds_up(vehicle: str, rho: float) -> None:
+    """Axis 20 deg off about the body y axis: before the spin builds up the opposite rotor (same
+    spin direction as the lost one) gives at most idle + ``spinup_opp_margin_n``; with the
+    limit off, or once spun up, the MPC drives it far higher."""
+    v = load_vehicle(vehicle)
+    tilt = math.radians(20.0)
+    quat = (math.cos(tilt / 2), 0.0, math.sin(tilt / 2), 0.0)
+    sp = PositionSetpoint((0.0, 0.0, -10.0))
+
+    def opposite_forces(cfg: SpinConfig, spun_up: bool) -> list[float]:
+        ctrl = SpinController(v, (0,), cfg)
+        omega = ctrl.equilibrium.omega_frd_rad_s if spun_up else (0.0, 0.0, 0.0)
+        st = FlightState(1_000_000, quat, omega, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), (0.0, 0.0, -9.81))
+        opp = [j for j in ctrl.controlled if v.rotors[j].spin == v.rotors[0].spin]
+        assert len(opp) == 1
+        return [ctrl.update(st, sp, 0.004).forces_n[opp[0]] for _ in range(5)]
+
+    cfg = SpinConfig(rho=rho)
+    top = v.rotor_force_min_n + cfg.spinup_opp_margin_n
+    assert max(opposite_forces(cfg, spun_up=False)) <= top + 1e-9
+    assert max(opposite_forces(SpinConfig(rho=rho, spinup_opp_frac=0.0), spun_up=False)) > 2.0 * top
+    assert max(opposite_forces(cfg, spun_up=True)) > 2.0 * top
+
+
 def test_complete_loss_hands_over_to_the_spin_controller_on_the_first_detection() -> None:
     """With FTC_SPIN_LAM = 0.4 the detector's first estimate of a rotor that is off (about 0.3,
     the motor still spinning down) already switches: no frame is flown on the partial allocator."""
