@@ -97,8 +97,9 @@ class MpcConfig:
     constraint_points: horizon samples j (0 = now) where input amplitudes are constrained;
     output_constraint_points: samples m >= 1 for output constraints (used only when the
     limits are given to :class:`LaguerreMpc`); solver: "osqp" or "hildreth"; osqp_*: OSQP's
-    absolute and relative tolerances (relative = absolute when None) and iteration cap (no
-    solution polishing: OSQP prints from it even when not verbose).
+    absolute and relative tolerances (relative = absolute when None) and iteration cap (a solve
+    stopped at the cap with the applied move outside the input limits runs once more from where
+    it stopped; no solution polishing: OSQP prints from it even when not verbose).
     """
 
     laguerre_a: tuple[float, ...]
@@ -233,6 +234,17 @@ class LaguerreMpc:
         lo, hi = self._bounds(x, u_prev)
         return 2.0 * self.Omega, 2.0 * self.Psi @ x, self.A_con, lo, hi
 
+    def _first_move_inside(self, eta: object, u_prev: Array, top: Array) -> bool:
+        """Whether the first move of a solver iterate keeps u(k) within [u_min, top]."""
+        if eta is None:
+            return False
+        e = np.asarray(eta, dtype=float)
+        if not np.all(np.isfinite(e)):
+            return False
+        u_now = u_prev + self.L0 @ e
+        span = np.maximum(self.u_max - self.u_min, 1e-12)
+        return bool(np.all(u_now >= self.u_min - 1e-4 * span) and np.all(u_now <= top + 1e-4 * span))
+
     def solve(self, x: Array, u_prev: Array, u_max: Array | None = None) -> MpcSolution:
         """Optimal first move for augmented state ``x`` = [dx_m; y - r] and last input ``u_prev``.
 
@@ -247,9 +259,14 @@ class LaguerreMpc:
         if self._osqp is not None:
             self._osqp.update(q=qv, l=lo, u=hi)
             res = self._osqp.solve(**_NO_RAISE)
+            iters = int(res.info.iter)
+            if iters >= self.config.osqp_max_iter and not self._first_move_inside(res.x, u_prev, top):
+                # stopped at the iteration cap with the applied move outside the limits: carry on
+                # once from where it stopped (warm start), instead of sending a clipped move
+                res = self._osqp.solve(**_NO_RAISE)
+                iters += int(res.info.iter)
             dt = time.perf_counter() - t0
             status = str(res.info.status)
-            iters = int(res.info.iter)
             eta = np.asarray(res.x, dtype=float)
             if res.x is None or not np.all(np.isfinite(eta)):
                 eta = np.zeros(self.n_eta)

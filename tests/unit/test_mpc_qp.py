@@ -161,3 +161,25 @@ def test_hildreth_and_osqp_agree_on_problems_recorded_from_the_mpc() -> None:
         n_active += int(not res.unconstrained)
         np.testing.assert_allclose(res.x, eta_ref, atol=1e-4 * max(1.0, float(np.abs(eta_ref).max())))
     assert n_active > 0
+
+
+def test_osqp_stopped_at_its_cap_with_the_move_outside_carries_on_once() -> None:
+    """With a tiny OSQP iteration cap, a solve that stops with u(k) outside its limits runs one
+    more round from where it stopped (twice the cap in all); one that stops inside does not."""
+    Am, Bm, Cm = _plant()
+    cap = 5
+    cfg = MpcConfig(
+        (0.5, 0.5), (4, 4), horizon_np=30, q_y=(1.0, 1.0), r_l=1e-2, constraint_points=(0, 1, 3, 6, 12),
+        osqp_eps=1e-9, osqp_max_iter=cap,
+    )  # fmt: skip
+    u_lim = np.array([0.6, 0.6])
+    mpc = LaguerreMpc(Am, Bm, Cm, cfg, -u_lim, u_lim)
+    _, recorded, _, _ = _closed_loop("osqp", steps=40)
+    continued = 0
+    for aug, u_prev in recorded:
+        sol = mpc.solve(aug, u_prev)
+        if sol.iterations > cap:
+            continued += 1
+            assert sol.iterations == 2 * cap
+        assert not sol.constraint_violation  # here one more round is always enough
+    assert continued > 0
