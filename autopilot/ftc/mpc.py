@@ -234,16 +234,19 @@ class LaguerreMpc:
         lo, hi = self._bounds(x, u_prev)
         return 2.0 * self.Omega, 2.0 * self.Psi @ x, self.A_con, lo, hi
 
+    def _outside(self, u_now: Array, top: Array) -> tuple[bool, float]:
+        """Whether ``u_now`` leaves [u_min, top] by more than 1e-4 of the range, and by how much
+        it leaves it at most (input units, 0 inside)."""
+        span = np.maximum(self.u_max - self.u_min, 1e-12)
+        viol = bool(np.any(u_now < self.u_min - 1e-4 * span) or np.any(u_now > top + 1e-4 * span))
+        return viol, float(max(0.0, np.max(self.u_min - u_now), np.max(u_now - top)))
+
     def _first_move_inside(self, eta: object, u_prev: Array, top: Array) -> bool:
         """Whether the first move of a solver iterate keeps u(k) within [u_min, top]."""
         if eta is None:
             return False
         e = np.asarray(eta, dtype=float)
-        if not np.all(np.isfinite(e)):
-            return False
-        u_now = u_prev + self.L0 @ e
-        span = np.maximum(self.u_max - self.u_min, 1e-12)
-        return bool(np.all(u_now >= self.u_min - 1e-4 * span) and np.all(u_now <= top + 1e-4 * span))
+        return bool(np.all(np.isfinite(e))) and not self._outside(u_prev + self.L0 @ e, top)[0]
 
     def solve(self, x: Array, u_prev: Array, u_max: Array | None = None) -> MpcSolution:
         """Optimal first move for augmented state ``x`` = [dx_m; y - r] and last input ``u_prev``.
@@ -279,8 +282,6 @@ class LaguerreMpc:
             status = "solved" if hres.converged else "max_iter_reached"
         du = self.L0 @ eta
         u_now = u_prev + du
-        span = np.maximum(self.u_max - self.u_min, 1e-12)
-        viol = bool(np.any(u_now < self.u_min - 1e-4 * span) or np.any(u_now > top + 1e-4 * span))
-        excess = float(max(0.0, np.max(self.u_min - u_now), np.max(u_now - top)))
+        viol, excess = self._outside(u_now, top)
         cost = float(eta @ self.Omega @ eta + 2.0 * eta @ self.Psi @ x)
         return MpcSolution(du, u_now, eta, status, iters, dt, viol, cost, excess)

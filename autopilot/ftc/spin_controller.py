@@ -21,7 +21,7 @@ Times: ``FlightState.time_us`` [us], ``dt_s`` [s]. Frames: NED world, FRD body.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -300,9 +300,9 @@ class SpinController:
         frac = abs(float(omega[2]) / self._omega_bar[2]) if abs(self._omega_bar[2]) > 1e-6 else 1.0
         self._active = int(np.argmin([abs(frac - f) for f in self._sched]))
         self.mpc = self._mpcs[self._active]
-        u_top = self._spinup_u_max(omega)
+        u_top = self._spinup_u_max(omega)  # None: the MPC's own limits
         sol = self.mpc.solve(x_aug, self._u_prev, u_top)
-        u = np.clip(sol.u_now, self._u_min, u_top)
+        u = np.clip(sol.u_now, self._u_min, self._u_max if u_top is None else u_top)
         if not np.all(np.isfinite(u)):
             u = self._u_prev.copy()
         self._u_prev = u
@@ -310,11 +310,12 @@ class SpinController:
         # motor-lag model of the delivered force (first order, exact discretisation)
         alpha = 1.0 - math.exp(-dt / self._tau_m)
         self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
-        out = self._output(f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess)
-        return replace(out, thrust_sp_n=float(f_sum_des))
+        return self._output(
+            f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess, f_sum_des
+        )
 
-    def _spinup_u_max(self, omega: Array) -> Array:
-        """Upper force-deviation limits [N] for this step: while the spin is below
+    def _spinup_u_max(self, omega: Array) -> Array | None:
+        """Upper force-deviation limits [N] for this step (None: the usual ones): while the spin is below
         ``spinup_opp_frac`` of the equilibrium rate, the rotor opposite the lost one (same spin
         direction) may give at most its idle force plus ``spinup_opp_margin_n``. Its torque
         then opposes the spin-up least (the fastest spin-up, as the trajectory optimiser's
@@ -322,9 +323,9 @@ class SpinController:
         small."""
         c = self.config
         if self._opposite is None or c.spinup_opp_frac <= 0.0 or abs(self._omega_bar[2]) < 1e-6:
-            return self._u_max
+            return None
         if abs(float(omega[2]) / self._omega_bar[2]) >= c.spinup_opp_frac:
-            return self._u_max
+            return None
         top = self._u_max.copy()
         j = self._opposite
         top[j] = min(top[j], self.model.rotor_force_min_n + c.spinup_opp_margin_n - self._f_bar[j])
@@ -382,7 +383,16 @@ class SpinController:
         return max(f_sum_des, f_top)
 
     def _output(
-        self, f_cmd: Array, d: Array, solve_s: float, status: str, viol: bool, nu: Array, R: Array, excess_n: float
+        self,
+        f_cmd: Array,
+        d: Array,
+        solve_s: float,
+        status: str,
+        viol: bool,
+        nu: Array,
+        R: Array,
+        excess_n: float,
+        thrust_sp_n: float,
     ) -> SpinOutput:
         v = self.model
         forces = np.zeros(v.n_rotors)
@@ -406,6 +416,7 @@ class SpinController:
             mode=self._mode,
             axis_error_deg=err,
             qp_excess_n=excess_n,
+            thrust_sp_n=float(thrust_sp_n),
         )
 
     def _landed_output(self, d: Array) -> SpinOutput:
