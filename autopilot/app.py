@@ -22,6 +22,7 @@ from autopilot.gcs_link import GcsLink, LinkEvent
 from autopilot.interfaces import AckResult, Severity, StatusText, VehicleSnapshot
 from autopilot.params import ParamStore
 from autopilot.sim_link import SimLink
+from ftc_common.messages import ActuatorCommand
 from ftc_common.px4 import API_PORT, GCS_PORT, SIM_PORT, Px4Mode
 from ftc_common.vehicle import VehicleFileError, load_vehicle
 
@@ -161,6 +162,7 @@ class AutopilotProcess:
         last_hello = 0.0
         last_poll = 0.0
         frames = 0
+        last_act: ActuatorCommand | None = None
         while self.running:
             wall = time.monotonic()
             if frames == 0 and wall - last_hello > 0.2:
@@ -184,8 +186,15 @@ class AutopilotProcess:
             frame = sim.read()
             if frame is None:
                 continue
+            if last_act is not None and frame.imu.time_us <= last_act.time_us:
+                # the simulator sent a frame again (our answer was late, e.g. a long planning step):
+                # answer it with what we already sent instead of stepping the controllers twice
+                sim.stats.repeated_frames += 1
+                sim.send_actuators(last_act)
+                continue
             frames += 1
             act = core.on_frame(frame.imu, frame.gps, frame.truth, frame.battery)
+            last_act = act
             sim.send_actuators(act)
             for req in core.sim_requests:
                 sim.send_command(req.command, req.params)

@@ -36,6 +36,7 @@ class SimLinkStats:
     rx_unexpected: int = 0
     tx_packets: int = 0
     frames: int = 0
+    repeated_frames: int = 0  # HIL_SENSOR frames sent again by the simulator (answered, not flown)
 
 
 @dataclass(frozen=True)
