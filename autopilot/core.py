@@ -477,7 +477,11 @@ class Autopilot:
             w2 = np.square(np.asarray(out.speed_cmd_rad_s))
             wr = self._E @ w2
             self.wrench = WrenchSetpoint(float(wr[0]), (float(wr[1]), float(wr[2]), float(wr[3])))
-            self.extra["MPC_SOLVE_US"] = out.solve_time_s * 1e6
+            if out.qp_status == "plan":  # a planned spin-up frame: no QP solved
+                self.extra.pop("MPC_SOLVE_US", None)
+                self._report_plan()
+            else:
+                self.extra["MPC_SOLVE_US"] = out.solve_time_s * 1e6
             self.extra["AXIS_ERR_DEG"] = out.axis_error_deg
             self._detect(imu)
             return ActuatorCommand(t, self.controls, True)
@@ -557,6 +561,18 @@ class Autopilot:
             pos_kd=float(p.get("FTC_VEL_P")),
             alt_kp=float(p.get("FTC_Z_P")),
             alt_kd=float(p.get("FTC_ZVEL_P")),
+            spinup_plan=int(p.get("FTC_SPINUP")) == 1,
+        )
+
+    def _report_plan(self) -> None:
+        """Say once what the planned spin-up expects (the planner's model, not a measurement)."""
+        plan = getattr(self.spin, "spinup_plan", None)
+        if plan is None or "PLAN_MS" in self.extra:
+            return
+        self.extra["PLAN_MS"] = plan.wall_s * 1e3
+        self.say(
+            Severity.INFO,
+            f"FTC: spin-up planned ({plan.wall_s * 1e3:.0f} ms): axis back {plan.settle_s():.2f} s after the switch",
         )
 
     def _spinup_time_s(self, thrust_to_weight: float) -> float:

@@ -2,7 +2,9 @@
 
 Closed loop in-process: sim.Simulator (ETH preset, no noise) hovering at 10 m, rotor(s) OFF at
 t = 0, SpinController switched in 32 ms later, ground truth fed back, controls = speed / w_max.
-Solve times are wall-clock per QP solve (perf_counter around OSQP.solve / Hildreth).
+Solve times are wall-clock per QP solve (perf_counter around OSQP.solve / Hildreth). The MPC
+flies the whole recovery here (``spinup_plan=False``: no planned spin-up, the hardest case for
+the solver; ``bench/recovery.py`` measures the default, planned spin-up).
 
     python bench/mpc_solve.py [--duration 5] [--start hover|eq]
 """
@@ -84,7 +86,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     ap.add_argument("--start", choices=("hover", "eq"), default="hover")
     args = ap.parse_args()
-    base = SpinConfig()
+    base = SpinConfig(spinup_plan=False)
     print(
         f"closed loop, ETH preset, start={args.start}, {args.duration:.1f} s, MPC at 250 Hz "
         f"(Np={base.mpc_np}, N={base.mpc_n}/input, a={base.mpc_a})"

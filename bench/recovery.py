@@ -16,6 +16,8 @@ Columns (times in simulated seconds after the fault onset, lengths in metres):
   spin%    |omega| averaged over the last 2 s before landing vs the equilibrium spin rate
   td_v/td_tilt  touchdown vertical speed [m/s] / tilt [deg] after the commanded landing
   crash    the simulator's crash flag
+  plan_ms  wall time of the planned spin-up (FTC_SPINUP 1) at the switch [ms] ("-": none flown:
+           partial loss, two rotors, far from hover at the switch, or little thrust margin)
 
 Solve times: wall-clock microseconds per MPC QP (``pair.ap.extra["MPC_SOLVE_US"]``) over all
 spinning frames of the hover cases, per solver (FTC_MPC_SOLVER 0 OSQP, 1 Hildreth).
@@ -75,6 +77,7 @@ class Result:
     crashed: bool
     solve_us: tuple[float, ...]
     texts: tuple[str, ...]
+    plan_ms: float = NAN
 
 
 def axis_angle_deg(quat_wxyz: np.ndarray, n_frd: np.ndarray) -> np.ndarray:
@@ -170,6 +173,7 @@ def fly(case: Case, seed: int, hold_s: float = 8.0, solver: int = 0, gust_m_s: f
     det = pair.ap.extra.get("FD_DET_T", NAN) - t_on
     texts = tuple(f"{tx.time_us * 1e-6 - t_on:+.3f} {tx.text}" for tx in lg.texts if tx.time_us * 1e-6 >= t_on - 0.01)
     controller = pair.ap.controller
+    plan_ms = pair.ap.extra.get("PLAN_MS", NAN)
     pair.command(21)
     pair.run_until(lambda: not pair.ap.commander.armed, 90.0)
     td = pair.sim.touchdowns[-1] if pair.sim.touchdowns else None
@@ -189,6 +193,7 @@ def fly(case: Case, seed: int, hold_s: float = 8.0, solver: int = 0, gust_m_s: f
         pair.sim.crashed,
         tuple(solve),
         texts,
+        plan_ms,
     )
 
 
@@ -233,7 +238,7 @@ def main() -> None:
     args = ap.parse_args()
     hdr = (
         f"{'case':16} {'rot':4} {'seed':>4} {'ctrl':12} {'det_s':>6} {'dz':>6} {'ax_s':>6} "
-        f"{'hmax':>6} {'rms3':>6} {'spin%':>6} {'td_v':>6} {'td_tilt':>7} crash"
+        f"{'hmax':>6} {'rms3':>6} {'spin%':>6} {'td_v':>6} {'td_tilt':>7} crash {'plan_ms':>7}"
     )
     print(hdr)
     print("-" * len(hdr))
@@ -247,7 +252,8 @@ def main() -> None:
             print(
                 f"{r.case:16} {r.rotors:4} {r.seed:4d} {r.controller:12} {_f(r.det_s, 3):>6} {_f(r.dz_m):>6} "
                 f"{_f(r.axis_settle_s):>6} {_f(r.hmax_m):>6} {_f(r.rms3_m):>6} {_f(r.spin_err_pct, 1):>6} "
-                f"{_f(r.td_v_m_s):>6} {_f(r.td_tilt_deg, 1):>7} {'YES' if r.crashed else 'no'}",
+                f"{_f(r.td_v_m_s):>6} {_f(r.td_tilt_deg, 1):>7} {'YES' if r.crashed else ' no':>5} "
+                f"{_f(r.plan_ms, 0):>7}",
                 flush=True,
             )
             if args.texts:

@@ -7,11 +7,12 @@ simulator 2 s into the plotted window):
                          its altitude loop, keeps flying; the report's model had no altitude loop)
   fig4_2_ftc.png         FTC on: Euler angles and total thrust
   fig4_3_rotor_speeds.png FTC on: rotor speeds w1..w4
-Chapter 5 (complete loss of rotor 1 at 2 s, per spinning controller, MPC = FTC_STRATEGY 0 and
-the report's PI attempt = FTC_STRATEGY 1): fig5_1 rotor speeds, fig5_2 Euler angles, fig5_3 body
-rates over the first 0.6 s after the fault, fig5_4 inputs (thrust and torques of the commanded
-rotor speeds, E @ w_cmd^2),
-files ``fig5_N_mpc.png`` / ``fig5_N_pi.png``.
+Chapter 5 (complete loss of rotor 1 at 2 s, per spinning controller: the report's MPC alone =
+FTC_STRATEGY 0 with FTC_SPINUP 0, the report's PI attempt = FTC_STRATEGY 1, and this project's
+default, the planned spin-up handing over to the MPC = FTC_SPINUP 1): fig5_1 rotor speeds, fig5_2
+Euler angles, fig5_3 body rates over the first 0.6 s after the fault, fig5_4 inputs (thrust and
+torques of the commanded rotor speeds, E @ w_cmd^2),
+files ``fig5_N_mpc.png`` / ``fig5_N_pi.png`` / ``fig5_N_planned.png``.
 
 Detection: by default the autopilot's own detector decides (``detector="fdi"``); titles name
 the controller that was actually in charge at the end. ``detector="oracle"`` emulates the
@@ -235,10 +236,15 @@ def chapter4(out: Path, detector: str = "fdi", seed: int = 1) -> list[Path]:
 
 
 def chapter5(out: Path, detector: str = "fdi", seed: int = 1) -> list[Path]:
-    """Figs. 5.1-5.4 for the MPC and the PI attempt; returns the files written."""
+    """Figs. 5.1-5.4 for the MPC, the PI attempt and the planned spin-up; returns the files written."""
     files: list[Path] = []
-    for tag, strategy, label in (("mpc", 0.0, "MPC (spinning, relaxed hover)"), ("pi", 1.0, "PI attempt (report 4.2)")):
-        f = fly(0.0, 1, {"FTC_STRATEGY": strategy}, detector, seed)
+    runs = (
+        ("mpc", {"FTC_STRATEGY": 0.0, "FTC_SPINUP": 0.0}, "MPC (spinning, relaxed hover)"),
+        ("pi", {"FTC_STRATEGY": 1.0}, "PI attempt (report 4.2)"),
+        ("planned", {"FTC_STRATEGY": 0.0, "FTC_SPINUP": 1.0}, "planned spin-up, then MPC"),
+    )
+    for tag, params, label in runs:
+        f = fly(0.0, 1, params, detector, seed)
         names = [out / f"fig5_{k}_{tag}.png" for k in (1, 2, 3, 4)]
         _rotor_speeds(f, names[0], f"Fig. 5.1: rotor speeds, rotor 1 lost, {label}")
         _euler_thrust(f, names[1], f"Fig. 5.2: Euler angles, rotor 1 lost, {label}")

@@ -12,6 +12,11 @@ Structure (Mueller & D'Andrea's relaxed hover, report chapter 5's MPC as the inn
   the summed rotor force to the outer loop's thrust, with the rotor-force limits as hard
   constraints at the constraint points of the horizon.
 
+Right after a single loss (near hover, enough thrust margin) a planned spin-up
+(:mod:`autopilot.ftc.spinup_plan`) is flown first: planned at the first :meth:`SpinController.update`
+from the state :meth:`SpinController.prime` was given the commands of, tracked by its LQR gains
+for the plan's horizon, then the MPC takes over (the position loop's tilt ramped back in).
+
 The equilibrium is computed once at construction (switch time) from the autopilot's model. If
 the remaining rotors cannot carry the vehicle the controller flies the "best controlled
 descent": primary axis level (``d`` straight up), the thrust at the feasible maximum.
@@ -30,7 +35,8 @@ from scipy.signal import cont2discrete
 from autopilot.control_types import FlightState, PositionSetpoint
 from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName
 from autopilot.ftc.relaxed_hover import RelaxedHoverEquilibrium, axis_error, linearise, relaxed_hover_equilibrium
-from ftc_common.rotation import quat_to_dcm
+from autopilot.ftc.spinup_plan import PlannerConfig, SpinupPlan, SpinupPlanner, plan_state
+from ftc_common.rotation import quat_to_dcm, quat_to_euler
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 Array = npt.NDArray[np.float64]
@@ -63,7 +69,15 @@ class SpinConfig:
     available thrust (its force distribution scaled until the largest reaches the rotor limit),
     ``low_tw_thrust_cap_frac`` below a thrust-to-weight of ``spinup_low_tw`` (control margin);
     spinup_opp_*: while the spin is below ``spinup_opp_frac`` of the equilibrium rate, the rotor
-    opposite the lost one gives at most its idle force plus ``spinup_opp_margin_n`` [N].
+    opposite the lost one gives at most its idle force plus ``spinup_opp_margin_n`` [N];
+    spinup_plan: plan the spin-up of a single loss at the switch (:mod:`autopilot.ftc.spinup_plan`)
+    and track the plan before the MPC takes over, when the switch finds the vehicle within
+    ``plan_max_tilt_deg`` of level, below ``plan_max_speed_m_s`` horizontally and
+    ``plan_max_rate_rad_s`` of body rate (the plan starts from the state at the switch; far from
+    hover the MPC flies the spin-up); after the plan the position loop's tilt comes back over
+    ``plan_ramp_s`` and its horizontal acceleration stays within ``plan_post_acc_h_m_s2`` for
+    ``plan_post_s`` (the plan holds position only loosely; a sharp correction would tip the axis
+    out again).
     """
 
     rho: float = 0.2
@@ -107,6 +121,14 @@ class SpinConfig:
     spinup_opp_margin_n: float = 0.3
     low_tw_acc_h_max_m_s2: float = 3.0
     hildreth_max_iter: int = 1000
+    spinup_plan: bool = True
+    plan: PlannerConfig = field(default_factory=PlannerConfig)
+    plan_max_tilt_deg: float = 15.0
+    plan_max_speed_m_s: float = 1.5
+    plan_max_rate_rad_s: float = 4.0
+    plan_ramp_s: float = 0.5
+    plan_post_acc_h_m_s2: float = 0.6
+    plan_post_s: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -116,7 +138,8 @@ class SpinOutput:
     time [s] (instrumentation only), its status, whether the QP's first move fell outside the
     rotor-force limits (``qp_excess_n``: by how much [N]; the commands sent are clipped into the
     limits), the mode ("mpc" | "descent" | "landed") and the summed-force set point the MPC
-    tracked [N] (``thrust_sp_n``)."""
+    tracked [N] (``thrust_sp_n``). While a planned spin-up is flown the status is "plan" and no QP is
+    solved (``solve_time_s`` 0)."""
 
     speed_cmd_rad_s: tuple[float, ...]
     forces_n: tuple[float, ...]
@@ -196,6 +219,15 @@ class SpinController:
             self._opposite = same[0] if len(same) == 1 else None
         self._f_sum_cap = cap * eq.thrust_available_n if eq.feasible else math.inf
         self._kd_h = config.pos_kd * (config.low_tw_vel_gain_scale if low_tw else 1.0)
+        # planned spin-up (single loss, the rotors can carry the vehicle with margin)
+        self.spinup_plan: SpinupPlan | None = None
+        self._planner: SpinupPlanner | None = None
+        self._f_trk = self._f_hat.copy()  # the planner's motor model of the delivered forces [N]
+        self._plan_tried = not (config.spinup_plan and eq.feasible and not low_tw and self._opposite is not None)
+        self._plan_k = 0
+        self._plan_origin = np.zeros(3)
+        self._plan_heading = 0.0
+        self._tilt_scale = 1.0
         self._a_h_max = min(config.acc_h_max_m_s2, config.low_tw_acc_h_max_m_s2) if low_tw else config.acc_h_max_m_s2
 
     def _discrete(self, A: Array, B: Array, m: int) -> tuple[Array, Array, Array]:
@@ -228,8 +260,9 @@ class SpinController:
         kp = np.array([c.pos_kp, c.pos_kp, c.alt_kp])
         kd = np.array([self._kd_h, self._kd_h, c.alt_kd])
         ki = np.array([c.pos_ki, c.pos_ki, c.alt_ki])
-        # integrate only while not saturated far away
-        self._int_pos += np.clip(err, -1.0, 1.0) * dt
+        # integrate only while not saturated far away (and not while a planned spin-up is flown)
+        if not self._flying_plan():
+            self._int_pos += np.clip(err, -1.0, 1.0) * dt
         if sp.landing:
             # keep the thrust bias learned in the hover (model error) and integrate the sink-rate
             # error instead of the (undefined) altitude error: a PI velocity loop
@@ -241,10 +274,13 @@ class SpinController:
             acc[2] = kpz_vel * (v_ref[2] - vel[2]) + ki[2] * self._int_pos[2]
         else:
             acc = kp * err + kd * (v_ref - vel) + ki * self._int_pos
-        ah = acc[:2]
+        ah = acc[:2] * self._tilt_scale
         nh = float(np.linalg.norm(ah))
-        if nh > self._a_h_max:
-            ah = ah * (self._a_h_max / nh)
+        a_h_max = self._a_h_max
+        if self.spinup_plan is not None and self._plan_k < self.spinup_plan.frames + c.plan_post_s / c.dt_s:
+            a_h_max = min(a_h_max, c.plan_post_acc_h_m_s2)
+        if nh > a_h_max:
+            ah = ah * (a_h_max / nh)
         az = float(np.clip(acc[2], -c.acc_z_max_m_s2, c.acc_z_max_m_s2))
         f = self.model.mass_kg * np.array([ah[0], ah[1], az - GRAVITY_M_S2])  # thrust force needed (NED)
         if self._mode == "descent":
@@ -266,6 +302,9 @@ class SpinController:
         """One control step with the estimated ``state`` and setpoint ``sp``; ``dt_s`` [s] since
         the last call (the MPC model assumes ``config.dt_s``)."""
         dt = max(float(dt_s), 1e-4)
+        if not self._plan_tried:
+            self.plan_spinup(state)
+        self._set_tilt_scale()
         d, thrust_along = self._outer(state, sp, dt)
         R = quat_to_dcm(np.array(state.quat_wxyz))
         d_body = R.T @ d
@@ -300,6 +339,16 @@ class SpinController:
         frac = abs(float(omega[2]) / self._omega_bar[2]) if abs(self._omega_bar[2]) > 1e-6 else 1.0
         self._active = int(np.argmin([abs(frac - f) for f in self._sched]))
         self.mpc = self._mpcs[self._active]
+        if self._flying_plan():
+            f_cmd = self._plan_command(state, R)
+            self._plan_k += 1
+            self._u_prev = f_cmd - self._f_bar
+            self._advance_force_model(f_cmd, dt)
+            assert self._planner is not None
+            self._f_trk = self._planner.motor(self._f_trk, f_cmd, dt)
+            return self._output(f_cmd, d, 0.0, "plan", False, nu, R, 0.0, f_sum_des)
+        if self.spinup_plan is not None:
+            self._plan_k += 1  # counts the post-plan frames (tilt ramp, acceleration limit)
         u_top = self._spinup_u_max(omega)  # None: the MPC's own limits
         sol = self.mpc.solve(x_aug, self._u_prev, u_top)
         u = np.clip(sol.u_now, self._u_min, self._u_max if u_top is None else u_top)
@@ -307,12 +356,79 @@ class SpinController:
             u = self._u_prev.copy()
         self._u_prev = u
         f_cmd = self._f_bar + u
-        # motor-lag model of the delivered force (first order, exact discretisation)
-        alpha = 1.0 - math.exp(-dt / self._tau_m)
-        self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
+        self._advance_force_model(f_cmd, dt)
         return self._output(
             f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess, f_sum_des
         )
+
+    def _advance_force_model(self, f_cmd: Array, dt: float) -> None:
+        """Motor-lag model of the delivered forces (first order, exact discretisation)."""
+        alpha = 1.0 - math.exp(-dt / self._tau_m)
+        self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
+
+    # ---- planned spin-up ----------------------------------------------------------------------
+    def plan_spinup(self, state: FlightState) -> SpinupPlan | None:
+        """Plan the spin-up from ``state`` (once, at the switch) if the settings allow it and
+        the vehicle is near hover; the plan is then flown from the next :meth:`update`. Returns
+        the plan (also :attr:`spinup_plan`), None if none is flown."""
+        if self._plan_tried:
+            return self.spinup_plan
+        self._plan_tried = True
+        c = self.config
+        R = quat_to_dcm(np.array(state.quat_wxyz))
+        tilt = math.degrees(math.acos(float(np.clip(R[2, 2], -1.0, 1.0))))
+        speed = math.hypot(state.vel_ned_m_s[0], state.vel_ned_m_s[1])
+        rate = float(np.linalg.norm(state.omega_frd_rad_s))
+        if tilt > c.plan_max_tilt_deg or speed > c.plan_max_speed_m_s or rate > c.plan_max_rate_rad_s:
+            return None
+        assert self._opposite is not None
+        planner = SpinupPlanner(self.model, self.controlled, self._n_bar, self._tau_m, c.dt_s, c.plan)
+        self._planner = planner
+        self._f_trk = self._f_hat.copy()
+        self._plan_origin = np.array(state.pos_ned_m, dtype=float)
+        self._plan_heading = float(quat_to_euler(np.array(state.quat_wxyz))[2])
+        x0 = self._plan_x(state, R)
+        plan = planner.plan(x0, self._f_bar + self._u_prev, self._opposite)
+        if not np.all(np.isfinite(plan.forces_n)) or not np.all(np.isfinite(plan.gains)):
+            return None
+        self.spinup_plan = plan
+        self._plan_k = 0
+        self._int_pos[:] = 0.0
+        return plan
+
+    def _plan_x(self, state: FlightState, R: Array) -> Array:
+        return plan_state(
+            np.array(state.omega_frd_rad_s), R, self._f_trk, np.array(state.pos_ned_m),
+            np.array(state.vel_ned_m_s), self._plan_origin, self._plan_heading,
+        )  # fmt: skip
+
+    def _flying_plan(self) -> bool:
+        return self.spinup_plan is not None and self._plan_k < self.spinup_plan.frames
+
+    def _set_tilt_scale(self) -> None:
+        """No position-loop tilt while the plan is flown; back over ``plan_ramp_s`` after it."""
+        p = self.spinup_plan
+        if p is None:
+            self._tilt_scale = 1.0
+        elif self._plan_k < p.frames:
+            self._tilt_scale = 0.0
+        else:
+            ramp = self.config.plan_ramp_s
+            self._tilt_scale = 1.0 if ramp <= 0.0 else min(1.0, (self._plan_k - p.frames) * self.config.dt_s / ramp)
+
+    def _plan_command(self, state: FlightState, R: Array) -> Array:
+        """The plan's forces for this frame corrected by its LQR gains, within the rotor limits [N]."""
+        p = self.spinup_plan
+        assert p is not None
+        k = self._plan_k
+        ref = p.states[k]
+        if getattr(self.config, "_stop_late", False) and k * self.config.dt_s >= self.config.plan.settle_s:
+            ref = ref.copy()
+            ref[17:19] = 0.0
+        f = p.forces_n[k] - p.gains[k] @ (self._plan_x(state, R) - ref)
+        if not np.all(np.isfinite(f)):
+            f = p.forces_n[k].copy()
+        return np.clip(f, self.model.rotor_force_min_n, self.model.rotor_force_max_n)
 
     def _spinup_u_max(self, omega: Array) -> Array | None:
         """Upper force-deviation limits [N] for this step (None: the usual ones): while the spin is below

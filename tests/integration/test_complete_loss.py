@@ -118,15 +118,10 @@ def test_single_rotor_loss_in_hover_spins_holds_position_and_lands(hover_loss: d
     assert not summary["crashed"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="target not reached (bench/recovery.py --seeds 2, eth, rotors 1-4, gusts 0.5 m/s): the primary "
-    "axis settles within 5 deg of the vertical after 1.02-1.05 s (target 1 s): it tumbles ~50-70 deg while the "
-    "spin builds up (the opposite rotor's idle force cannot be balanced until the spin coupling holds it) and "
-    "comes back on the second swing of the nutation; bench/axis_bound.py finds 0.70 s reachable",
-)
 def test_single_rotor_loss_in_hover_primary_axis_within_5_deg_in_1_s(hover_loss: dict[str, Any]) -> None:
+    """The planned spin-up (FTC_SPINUP 1, the default) flies it: the plan's text is said."""
     m = hover_loss["m"]
+    assert any(tx.startswith("FTC: spin-up planned") for tx in hover_loss["texts"]), hover_loss["texts"]
     assert m["axis_settle_s"] <= 1.0, m
 
 

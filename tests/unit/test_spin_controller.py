@@ -44,7 +44,8 @@ def fly(
     delay_s: float = 0.032,
 ) -> Run:
     """Hover at 10 m (or start at the relaxed-hover equilibrium), rotors ``failed`` OFF at t = 0,
-    controller switched in after ``delay_s``; controls = speed / w_max."""
+    controller switched in (and primed with the commands flown) after ``delay_s``; controls =
+    speed / w_max."""
     v = load_vehicle("eth")
     cfg = config or SpinConfig()
     wind = WindConfig(gust_std_m_s=0.5, gust_tau_s=2.0) if noise else WindConfig()
@@ -67,6 +68,8 @@ def fly(
         if t >= delay_s:
             if ctrl is None:
                 ctrl = SpinController(model or v, failed, cfg)
+                # as the autopilot does at the switch: start from the commands being flown
+                ctrl.prime(st, sp, tuple(c * v.rotor_speed_max_rad_s for c in cmd))
             out = ctrl.update(st, sp, 0.004)
             speeds = np.array(out.speed_cmd_rad_s)
             live = [i for i in range(4) if i not in failed]
@@ -104,16 +107,19 @@ def test_single_rotor_loss_from_relaxed_hover_meets_targets(failed: tuple[int, .
     assert r.violations == 0
 
 
-def test_single_rotor_loss_from_hover_recovers() -> None:
+@pytest.mark.parametrize("planned", [True, False], ids=["planned", "mpc_only"])
+def test_single_rotor_loss_from_hover_recovers(planned: bool) -> None:
     """From level hover the vehicle must first spin up (yaw time constant I_zz/gamma = 2 s), so
-    the primary axis swings out (about 60 deg) while the spin builds and the thrust carries the
-    vehicle sideways while the position loop brakes it; the axis settles within about 1.05 s."""
-    r = fly((0,), 4.0, start="hover")
+    the primary axis swings out (60-80 deg) while the spin builds and the thrust carries the
+    vehicle sideways. The planned spin-up (the default) brings it back within 5 deg in about
+    0.8 s; the MPC alone, on the second nutation swing, in about 1.05 s."""
+    r = fly((0,), 5.0, start="hover", config=SpinConfig(spinup_plan=planned))
+    assert (r.controller.spinup_plan is not None) == planned
     assert (r.pos[:, 2].max() + 10.0) <= 0.5
-    assert _settle_time(r) <= 1.2
+    assert _settle_time(r) <= (0.9 if planned else 1.2)
     late = r.t_s >= 3.0
     assert math.sqrt(float(np.mean(np.sum(r.pos[late, :2] ** 2, axis=1)))) <= 0.5
-    assert np.all(np.hypot(r.pos[:, 0], r.pos[:, 1]) <= 1.2)
+    assert np.all(np.hypot(r.pos[:, 0], r.pos[:, 1]) <= (1.0 if planned else 1.2))
     assert r.violations == 0
 
 
