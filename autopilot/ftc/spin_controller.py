@@ -369,8 +369,9 @@ class SpinController:
     # ---- planned spin-up ----------------------------------------------------------------------
     def plan_spinup(self, state: FlightState) -> SpinupPlan | None:
         """Plan the spin-up from ``state`` (once, at the switch) if the settings allow it and
-        the vehicle is near hover; the plan is then flown from the next :meth:`update`. Returns
-        the plan (also :attr:`spinup_plan`), None if none is flown."""
+        the vehicle is near hover. :meth:`update` calls it on its first frame and flies the plan
+        from that frame on (the plan's first state is that frame's). Returns the plan (also
+        :attr:`spinup_plan`), None if none is flown."""
         if self._plan_tried:
             return self.spinup_plan
         self._plan_tried = True
@@ -421,11 +422,7 @@ class SpinController:
         p = self.spinup_plan
         assert p is not None
         k = self._plan_k
-        ref = p.states[k]
-        if getattr(self.config, "_stop_late", False) and k * self.config.dt_s >= self.config.plan.settle_s:
-            ref = ref.copy()
-            ref[17:19] = 0.0
-        f = p.forces_n[k] - p.gains[k] @ (self._plan_x(state, R) - ref)
+        f = p.forces_n[k] - p.gains[k] @ (self._plan_x(state, R) - p.states[k])
         if not np.all(np.isfinite(f)):
             f = p.forces_n[k].copy()
         return np.clip(f, self.model.rotor_force_min_n, self.model.rotor_force_max_n)
