@@ -75,7 +75,7 @@ class PlannerConfig:
     w_h: float = 0.2
     w_h_late: float = 0.2
     w_vh: float = 0.0
-    w_vh_late: float = 2.0
+    w_vh_late: float = 5.0
     w_cap: float = 3000.0
     cap_deg: float = 2.0
     w_v: float = 3.0
@@ -340,10 +340,10 @@ def _sensitivities(
         B_all[j] = Bd
         b = j // block
         hi = (b + 1) * m
-        Phi[:, :hi] = Ad @ Phi[:, :hi]
+        Phi[:, :hi] = Ad @ np.ascontiguousarray(Phi[:, :hi])
         Phi[:, b * m : hi] += Bd
         C = _nu_jac(xs[j + 1, 3:6], n)
-        rows = C @ Phi[3:6, :hi]
+        rows = C @ np.ascontiguousarray(Phi[3:6, :hi])
         J[2 * j, :hi] = sw_a[j] * rows[0]
         J[2 * j + 1, :hi] = sw_a[j] * rows[1]
         J[2 * H + j, :hi] = sw_z * Phi[10, :hi]
