@@ -77,8 +77,7 @@ class SpinConfig:
     hover the MPC flies the spin-up); after the plan the position loop's tilt comes back over
     ``plan_ramp_s`` and its horizontal acceleration stays within ``plan_post_acc_h_m_s2`` for
     ``plan_post_s`` (the plan holds position only loosely; a sharp correction would tip the axis
-    out again), or within what stops the horizontal speed left at the hand-over in
-    ``plan_post_brake_s`` if that is more (e.g. a plan on a wrong model).
+    out again).
     """
 
     rho: float = 0.2
@@ -130,7 +129,6 @@ class SpinConfig:
     plan_ramp_s: float = 0.5
     plan_post_acc_h_m_s2: float = 0.6
     plan_post_s: float = 3.0
-    plan_post_brake_s: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -230,7 +228,6 @@ class SpinController:
         self._plan_origin = np.zeros(3)
         self._plan_heading = 0.0
         self._tilt_scale = 1.0
-        self._post_acc: float | None = None  # horizontal acceleration limit after the plan [m/s^2]
         self._a_h_max = min(config.acc_h_max_m_s2, config.low_tw_acc_h_max_m_s2) if low_tw else config.acc_h_max_m_s2
 
     def _discrete(self, A: Array, B: Array, m: int) -> tuple[Array, Array, Array]:
@@ -281,10 +278,7 @@ class SpinController:
         nh = float(np.linalg.norm(ah))
         a_h_max = self._a_h_max
         if self.spinup_plan is not None and self._plan_k < self.spinup_plan.frames + c.plan_post_s / c.dt_s:
-            if self._post_acc is None and not self._flying_plan():  # the hand-over frame
-                v_h = math.hypot(vel[0], vel[1])
-                self._post_acc = max(c.plan_post_acc_h_m_s2, v_h / max(c.plan_post_brake_s, 1e-3))
-            a_h_max = min(a_h_max, c.plan_post_acc_h_m_s2 if self._post_acc is None else self._post_acc)
+            a_h_max = min(a_h_max, c.plan_post_acc_h_m_s2)
         if nh > a_h_max:
             ah = ah * (a_h_max / nh)
         az = float(np.clip(acc[2], -c.acc_z_max_m_s2, c.acc_z_max_m_s2))

@@ -75,7 +75,7 @@ class PlannerConfig:
     w_h: float = 0.2
     w_h_late: float = 0.2
     w_vh: float = 0.0
-    w_vh_late: float = 5.0
+    w_vh_late: float = 2.0
     w_cap: float = 3000.0
     cap_deg: float = 2.0
     w_v: float = 3.0
