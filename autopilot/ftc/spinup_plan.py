@@ -40,7 +40,7 @@ import osqp
 import scipy.sparse as sp
 
 from autopilot.ftc.mpc import _NO_RAISE, _POLISH_OFF
-from autopilot.ftc.relaxed_hover import _body_torque_matrix
+from autopilot.ftc.relaxed_hover import _body_torque_matrix, axis_error
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 Array = npt.NDArray[np.float64]
@@ -467,7 +467,7 @@ class SpinupPlanner:
         U, xs, cost, more = self._gauss_newton(x0, U, first, c.iterations)
         _, A_all, B_all = self._sens(xs, U)
         gains = self._tvlqr(xs, A_all, B_all)
-        ang = np.array([math.degrees(float(np.linalg.norm(_nu_full(x[3:6], self.n_bar)))) for x in xs])
+        ang = np.array([math.degrees(float(np.linalg.norm(axis_error(x[3:6], self.n_bar)))) for x in xs])
         return SpinupPlan(self.frames(U), xs, gains, ang, cost, steps + more, time.perf_counter() - t0, self.dt)
 
     def _gauss_newton(self, x0: Array, U: Array, first: Array, iterations: int) -> tuple[Array, Array, float, int]:
@@ -536,13 +536,6 @@ class SpinupPlanner:
             P = Q[j] + A.T @ P @ (A - B @ K[j])
             P = 0.5 * (P + P.T)
         return K
-
-
-def _nu_full(d: Array, n: Array) -> Array:
-    c = float(np.clip(d @ n, -1.0, 1.0))
-    perp = d - c * n
-    s = float(np.linalg.norm(perp))
-    return perp if s < 1e-9 else perp * (math.atan2(s, c) / s)
 
 
 def plan_state(
