@@ -22,7 +22,6 @@ already sent, without stepping the controllers twice.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import logging
 import signal
@@ -33,6 +32,7 @@ from types import FrameType
 
 from autopilot.core import Autopilot
 from autopilot.frame_budget import SPIN_CONTROLLERS, FrameBudget, phase_of
+from autopilot.gc_pacing import GcPacer
 from autopilot.gcs_link import GcsLink, LinkEvent
 from autopilot.interfaces import AckResult, Severity, StatusText, VehicleSnapshot
 from autopilot.params import ParamStore
@@ -218,6 +218,10 @@ class AutopilotProcess:
         self.pending_sim: list[int] = []
         self.quiet = args.quiet
         self.budget = FrameBudget(time.perf_counter)
+        # the same frames on this thread's CPU clock: the compute itself, without the time the
+        # process waited for a core (on a busy machine wall and CPU time part)
+        self.cpu_budget = FrameBudget(time.thread_time)
+        self.gc_pacer = GcPacer()
         self._switch_us: int | None = None  # simulated time of the switch to a spin controller
 
     def _save_params(self, name: str, value: float | int) -> None:
@@ -260,10 +264,9 @@ class AutopilotProcess:
                 link.service(_LazySnapshot(self.core), t_us)
             if not self.running:
                 return
-        # the prepared controllers and plans live as long as the process: keep them out of the
-        # cyclic collector, whose generation-2 pass over them would run inside a frame
-        gc.collect()
-        gc.freeze()
+        # the prepared controllers and plans live as long as the process: frozen, out of the
+        # cyclic collector; its passes run between frames from now on (autopilot/gc_pacing.py)
+        self.gc_pacer.start()
         if not self.quiet:
             print(
                 f"autopilot: failure controllers prepared in {time.monotonic() - t0:.1f} s "
@@ -285,6 +288,7 @@ class AutopilotProcess:
         frames = 0
         last_act: ActuatorCommand | None = None
         while self.running:
+            self.gc_pacer.idle()  # the previous frame's answer is out: the collector's turn
             wall = time.monotonic()
             if frames == 0 and wall - last_hello > 0.2:
                 sim.hello()
@@ -319,6 +323,7 @@ class AutopilotProcess:
             if frame is None:
                 continue
             self.budget.begin()
+            self.cpu_budget.begin()
             while (newer := sim.read()) is not None:  # frames queued up: fly the newest only
                 if newer.imu.time_us > frame.imu.time_us:
                     sim.stats.skipped_frames += 1
@@ -375,6 +380,7 @@ class AutopilotProcess:
         since = None if self._switch_us is None else (time_us - self._switch_us) * 1e-6
         phase = phase_of(core.controller, c.armed, c.in_air, c.mode == Px4Mode.AUTO_LAND, since)
         res = self.budget.end(time_us, phase)
+        self.cpu_budget.end(time_us, phase)
         if res.window is not None:
             for link in self.links:
                 link.set_load(res.window.load_permille)
@@ -388,6 +394,8 @@ class AutopilotProcess:
         return {
             "warm_up_s": self.warm_up_s,
             "frame_budget": self.budget.summary(),
+            "frame_budget_cpu": self.cpu_budget.summary(),
+            "gc_passes_between_frames": list(self.gc_pacer.passes),
             "sim_link": {
                 "frames": s.frames,
                 "repeated_frames": s.repeated_frames,
@@ -433,6 +441,7 @@ class AutopilotProcess:
             self.core.say(Severity.INFO, "GCS connection regained")
 
     def close(self) -> None:
+        self.gc_pacer.stop()
         for link in self.links:
             link.close()
         self.sim.close()
@@ -466,7 +475,8 @@ def main(argv: list[str] | None = None) -> int:
         proc.close()
     st = proc.sim.stats
     print(
-        f"autopilot: frame budget: {proc.budget.summary_line()}; skipped {st.skipped_frames}, "
+        f"autopilot: frame budget: {proc.budget.summary_line()}; "
+        f"CPU time: {proc.cpu_budget.summary_line()}; skipped {st.skipped_frames}, "
         f"repeated {st.repeated_frames} frames",
         flush=True,
     )

@@ -968,6 +968,8 @@ class Autopilot:
         )
         if not failed:
             return
+        if self.spin is not None and tuple(getattr(self.spin, "failed", ())) == failed:
+            return  # already flying these losses (two rotors declared in one frame: one switch)
         names = "+".join(str(i + 1) for i in failed)
         if int(self.params.get("FTC_STRATEGY")) == 1:
             self.spin = PiSpinController(self.model, failed, PiSpinConfig())

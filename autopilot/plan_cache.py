@@ -1,12 +1,27 @@
-"""On-disk store of spin-up plans computed ahead (the autopilot process's edge, not a core).
+"""Stores of spin-up plans computed ahead: on disk, and shipped with the package (the autopilot
+process's edge, not a core).
 
 A plan is a deterministic function of its inputs (the autopilot's model, the lost rotors, the
 settings, the rehearsed start: the key :meth:`autopilot.ftc.spin_controller.SpinController.prepare`
 uses) and of the planner's code, so a process that starts with the same inputs loads the plans an
-earlier one computed instead of computing them again (about 1.3 s per plan on an idle machine,
-several times that under load). Files: ``<dir>/<sha256 of the key and the code>.npz``; the
-directory is ``$FTC_PLAN_CACHE`` (empty: no disk store), else ``~/.cache/ftc-sitl/spinup``. A
-file that cannot be read (truncated, another format) is ignored and the plan computed again; a
+earlier one computed instead of computing them again (about 1.3 s per plan on an idle machine once
+the planner's kernels are compiled, several times that under load or cold). Files:
+``<sha256 of the key and the code>.npz``. Looked up in order:
+
+1. the process's memory;
+2. the user's store, ``$FTC_PLAN_CACHE`` (empty: none), else ``~/.cache/ftc-sitl/spinup``: where
+   plans computed at start are kept;
+3. the plans shipped with the package (``autopilot/ftc/plans/``, read-only): every plan that an
+   autopilot with the default parameters prepares for the bundled vehicles (``eth``, ``iris``),
+   so that a fresh installation flies its first flight without planning. They are produced by
+
+       python -m autopilot.plan_cache --package
+
+   (reproducible: the planner is deterministic; it says how long it took), and a unit test
+   checks that they match the code (a change to the planner, the spin controller, the nominal
+   controller that rehearses the loss or the defaults makes them stale: run it again).
+
+A file that cannot be read (truncated, another format) is ignored and the plan computed again; a
 directory that cannot be written only costs the saving.
 
     python -m autopilot.plan_cache [--vehicle eth] [--model-scale mass=1.1,...] [--set NAME=VALUE]
@@ -35,6 +50,10 @@ _CODE = hashlib.sha256(
 ).hexdigest()
 
 
+PACKAGE_DIR = Path(__file__).resolve().parent / "ftc" / "plans"
+PACKAGED_VEHICLES = ("eth", "iris")
+
+
 def default_dir() -> Path | None:
     """``$FTC_PLAN_CACHE`` if set (empty: None, no disk store), else ``~/.cache/ftc-sitl/spinup``."""
     env = os.environ.get("FTC_PLAN_CACHE")
@@ -43,39 +62,56 @@ def default_dir() -> Path | None:
     return Path.home() / ".cache" / "ftc-sitl" / "spinup"
 
 
-class DiskPlanCache(MutableMapping[tuple[object, ...], SpinupPlan]):
-    """Plans by key, in memory and in ``directory`` (None: memory only)."""
+def _load(path: Path) -> SpinupPlan | None:
+    """The plan in ``path``; None (said on stderr) when it cannot be read."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            sc = z["scalars"]
+            return SpinupPlan(
+                np.array(z["forces_n"]), np.array(z["states"]), np.array(z["gains"]), np.array(z["angle_deg"]),
+                float(sc[0]), int(sc[1]), float(sc[2]), float(sc[3]),
+            )  # fmt: skip
+    except (OSError, ValueError, KeyError, IndexError) as e:
+        print(f"autopilot: spin-up plan file {path} ignored: {e}", file=sys.stderr, flush=True)
+        return None
 
-    def __init__(self, directory: Path | None) -> None:
+
+class DiskPlanCache(MutableMapping[tuple[object, ...], SpinupPlan]):
+    """Plans by key, in memory, in ``directory`` (None: memory only; new plans are saved there)
+    and, read-only, in ``packaged`` (None: none)."""
+
+    def __init__(self, directory: Path | None, packaged: Path | None = PACKAGE_DIR) -> None:
         self.directory = directory
+        self.packaged = packaged
         self._mem: dict[tuple[object, ...], SpinupPlan] = {}
         self.loaded = 0
+        self.loaded_packaged = 0
         self.saved = 0
+
+    @staticmethod
+    def file_name(key: tuple[object, ...]) -> str:
+        return hashlib.sha256((repr(key) + _CODE).encode()).hexdigest()[:40] + ".npz"
 
     def _path(self, key: tuple[object, ...]) -> Path | None:
         if self.directory is None:
             return None
-        return self.directory / (hashlib.sha256((repr(key) + _CODE).encode()).hexdigest()[:40] + ".npz")
+        return self.directory / self.file_name(key)
 
     def __getitem__(self, key: tuple[object, ...]) -> SpinupPlan:
         if key in self._mem:
             return self._mem[key]
-        path = self._path(key)
-        if path is None or not path.exists():
-            raise KeyError(key)
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                sc = z["scalars"]
-                plan = SpinupPlan(
-                    np.array(z["forces_n"]), np.array(z["states"]), np.array(z["gains"]), np.array(z["angle_deg"]),
-                    float(sc[0]), int(sc[1]), float(sc[2]), float(sc[3]),
-                )  # fmt: skip
-        except (OSError, ValueError, KeyError, IndexError) as e:
-            print(f"autopilot: spin-up plan file {path} ignored: {e}", file=sys.stderr, flush=True)
-            raise KeyError(key) from e
-        self._mem[key] = plan
-        self.loaded += 1
-        return plan
+        name = self.file_name(key)
+        for where in (self.directory, self.packaged):
+            if where is None or not (where / name).exists():
+                continue
+            plan = _load(where / name)
+            if plan is None:
+                continue
+            self._mem[key] = plan
+            self.loaded += 1
+            self.loaded_packaged += where == self.packaged
+            return plan
+        raise KeyError(key)
 
     def __setitem__(self, key: tuple[object, ...], plan: SpinupPlan) -> None:
         self._mem[key] = plan
@@ -86,7 +122,7 @@ class DiskPlanCache(MutableMapping[tuple[object, ...], SpinupPlan]):
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with tmp.open("wb") as fh:
-                np.savez(
+                np.savez_compressed(
                     fh, forces_n=plan.forces_n, states=plan.states, gains=plan.gains, angle_deg=plan.angle_deg,
                     scalars=np.array([plan.cost, plan.iterations, plan.wall_s, plan.dt_s]),
                 )  # fmt: skip
@@ -106,6 +142,38 @@ class DiskPlanCache(MutableMapping[tuple[object, ...], SpinupPlan]):
         return len(self._mem)
 
 
+_SHARED: DiskPlanCache | None = None
+
+
+def shared_store() -> DiskPlanCache:
+    """The process's store for in-process pairs: memory, then the shipped plans (nothing is
+    written to disk)."""
+    global _SHARED
+    if _SHARED is None:
+        _SHARED = DiskPlanCache(None)
+    return _SHARED
+
+
+def write_package(directory: Path = PACKAGE_DIR, vehicles: tuple[str, ...] = PACKAGED_VEHICLES) -> str:
+    """Compute the plans an autopilot with the default parameters prepares for ``vehicles`` into
+    ``directory`` (the plans there before are removed); returns a line saying what it did."""
+    from autopilot.core import Autopilot
+    from autopilot.params import ParamStore
+    from ftc_common.vehicle import load_vehicle
+
+    directory.mkdir(parents=True, exist_ok=True)
+    for old in directory.glob("*.npz"):
+        old.unlink()
+    t0 = time.perf_counter()
+    saved = 0
+    for name in vehicles:
+        cache = DiskPlanCache(directory, packaged=None)
+        for _ in Autopilot(load_vehicle(name), ParamStore()).prepare_spin(cache):
+            pass
+        saved += cache.saved
+    return f"{saved} plan(s) for {', '.join(vehicles)} written to {directory} in {time.perf_counter() - t0:.1f} s"
+
+
 def main(argv: list[str] | None = None) -> int:
     from autopilot.app import parse_scale
     from autopilot.core import Autopilot
@@ -116,11 +184,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicle", default="eth")
     ap.add_argument("--model-scale", default="")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument(
+        "--package",
+        action="store_true",
+        help=f"(re)compute the plans shipped with the package ({', '.join(PACKAGED_VEHICLES)}, default parameters)",
+    )
     args = ap.parse_args(argv)
+    if args.package:
+        print(write_package())
+        return 0
     params = ParamStore()
     for item in args.set:
         name, _, val = item.partition("=")
-        r = params.set(name.strip(), float(val))
+        try:
+            number = float(val)
+        except ValueError:
+            print(f"--set {item}: value of {name.strip()} is not a number", file=sys.stderr)
+            return 2
+        r = params.set(name.strip(), number)
         if not r.ok:
             print(f"--set {item}: {r.reason}", file=sys.stderr)
             return 2
@@ -129,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     steps = sum(1 for _ in core.prepare_spin(cache))
     print(
-        f"{cache.saved} plan(s) computed, {cache.loaded} loaded, {steps} pieces, "
+        f"{cache.saved} plan(s) computed, {cache.loaded} loaded ({cache.loaded_packaged} shipped), {steps} pieces, "
         f"{time.perf_counter() - t0:.1f} s; directory {cache.directory}"
     )
     return 0

@@ -99,7 +99,7 @@ def main() -> None:
     if bad or not args.speed > 0 or args.seeds < 1:
         ap.error(f"bad --modes/--flights/--speed/--seeds: {bad or args.speed}")
 
-    rows: list[tuple[str, str, int, str, dict[str, Any]]] = []
+    rows: list[tuple[str, str, int, str, dict[str, Any], dict[str, Any]]] = []
     extras: list[str] = []
     with tempfile.TemporaryDirectory(prefix="frame_budget_") as tmp:
         for mode in modes:
@@ -111,16 +111,24 @@ def main() -> None:
                         extras.append(f"{mode:8s} {flight:8s} seed {seed}: flight failed: {e}")
                         continue
                     fb = r["ap"].get("frame_budget", {})
+                    cb = r["ap"].get("frame_budget_cpu", {})
                     for ph in PHASES:
                         if ph in fb.get("phases", {}):
-                            rows.append((mode, flight, seed, ph, fb["phases"][ph]))
+                            rows.append((mode, flight, seed, ph, fb["phases"][ph], cb.get("phases", {}).get(ph, {})))
                     if fb:
-                        rows.append((mode, flight, seed, "all", fb))
+                        rows.append((mode, flight, seed, "all", fb, cb))
                     worst = ", ".join(
                         f"{w['compute_ms']:.1f} ms at {w['time_s'] - FAULT_T_S:+.3f} s ({w['phase']})"
                         for w in fb.get("worst", [])[:3]
                     )
-                    line = f"{mode:8s} {flight:8s} seed {seed}: slowest {worst or '-'}; wall {r['wall_s']:.0f} s"
+                    worst_cpu = ", ".join(
+                        f"{w['compute_ms']:.1f} ms at {w['time_s'] - FAULT_T_S:+.3f} s ({w['phase']})"
+                        for w in cb.get("worst", [])[:3]
+                    )
+                    line = (
+                        f"{mode:8s} {flight:8s} seed {seed}: slowest (wall) {worst or '-'}; "
+                        f"slowest (CPU) {worst_cpu or '-'}; wall {r['wall_s']:.0f} s"
+                    )
                     fr = r["sim"].get("free_running")
                     link = r["ap"].get("sim_link", {})
                     if fr:
@@ -133,14 +141,18 @@ def main() -> None:
                     extras.append(line)
 
     print(f"\nFrame compute [ms] vs the 4 ms budget (free-running at --speed {args.speed:g}; set {args.set or '-'})\n")
+    print("wall: the frame's wall time (what the vehicle sees); CPU: the autopilot thread's CPU time in it")
+    print("(the compute alone: on a busy machine the process also waits for a core)\n")
     head = f"{'mode':8s} {'flight':8s} {'seed':>4s} {'phase':8s} {'frames':>7s} {'over':>5s} "
-    head += f"{'p50':>7s} {'p99':>7s} {'p99.9':>8s} {'max':>9s}"
+    head += f"{'p50':>7s} {'p99':>7s} {'p99.9':>8s} {'max':>7s} | {'CPU p50':>7s} {'p99':>6s} {'p99.9':>6s} {'max':>6s}"
     print(head)
     print("-" * len(head))
-    for mode, flight, seed, ph, d in rows:
+    for mode, flight, seed, ph, d, c in rows:
         print(
             f"{mode:8s} {flight:8s} {seed:4d} {ph:8s} {d['frames']:7d} {d['overruns']:5d} "
-            f"{_f(d['p50_ms']):>7s} {_f(d['p99_ms']):>7s} {_f(d['p999_ms']):>8s} {_f(d['max_ms'], 1):>9s}"
+            f"{_f(d['p50_ms']):>7s} {_f(d['p99_ms']):>7s} {_f(d['p999_ms']):>8s} {_f(d['max_ms'], 2):>7s} | "
+            f"{_f(c.get('p50_ms')):>7s} {_f(c.get('p99_ms')):>6s} {_f(c.get('p999_ms')):>6s} "
+            f"{_f(c.get('max_ms'), 2):>6s}"
         )
     print()
     for line in extras:

@@ -208,7 +208,15 @@ def fly(case: Case, seed: int, hold_s: float = 8.0, solver: int = 0, gust_m_s: f
         sim_config=SimConfig(wind=WindConfig(gust_std_m_s=gust_m_s)),
         params=params,
         model=_model(v, case.model_scale),
+        pace_gc=True,  # the collector between frames, as the autopilot process runs it
     )
+    try:
+        return _fly(pair, case, seed, hold_s, v)
+    finally:
+        pair.close()
+
+
+def _fly(pair: InProcessPair, case: Case, seed: int, hold_s: float, v: VehicleParams) -> Result:
     timer = FrameTimer(pair)
     if not pair.arm_and_takeoff(10.0):
         raise RuntimeError(f"{case.name}: takeoff failed")

@@ -15,8 +15,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from autopilot.core import Autopilot
+from autopilot.gc_pacing import GcPacer
 from autopilot.interfaces import AckResult, BatteryState, CommandOutcome, StatusText, VehicleCommand
 from autopilot.params import ParamStore
+from autopilot.plan_cache import shared_store
+from autopilot.warmup import warm_up
 from ftc_common.vehicle import VehicleParams, load_vehicle
 from sim.config import SimConfig
 from sim.physics import RigidBodyState
@@ -58,6 +61,7 @@ class InProcessPair:
         model: VehicleParams | None = None,
         log: bool = True,
         prepare: bool = True,
+        pace_gc: bool = False,
     ) -> None:
         v = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
         self.vehicle = v
@@ -69,15 +73,21 @@ class InProcessPair:
                 raise ValueError(f"parameter {k}={val}: {res.reason}")
         self.ap = Autopilot(model or v, self.params)
         self.prepare_s = 0.0
+        self.gc_pacer = GcPacer()
         if prepare:  # as the autopilot process does before its first frame
             t0 = time.perf_counter()
-            for _ in self.ap.prepare_spin():
+            warm_up(model or v)
+            for _ in self.ap.prepare_spin(shared_store()):
                 pass
             self.prepare_s = time.perf_counter() - t0
             # what exists now (the prepared controllers, earlier flights' data) is kept out of the
             # cyclic collector: a generation-2 pass over it inside a frame cost 0.1-0.5 s of CPU
             gc.collect()
             gc.freeze()
+        if pace_gc:
+            # as the autopilot process does: the collector's passes between frames, not inside
+            # them (the automatic collector stays off until close(); process-wide)
+            self.gc_pacer.start()
         self.log = FlightLog() if log else None
 
     @property
@@ -114,6 +124,11 @@ class InProcessPair:
             lg.controller.append(self.ap.controller)
             lg.texts.extend(self.ap.drain_texts())
         self.sim.advance(cmd)
+        self.gc_pacer.idle()
+
+    def close(self) -> None:
+        """Turn the automatic garbage collector back on if ``pace_gc`` turned it off."""
+        self.gc_pacer.stop()
 
     def run_for(self, seconds: float) -> None:
         end = self.sim.time_us + round(seconds * 1e6)

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
-from scipy.signal import cont2discrete
+from scipy.linalg import expm
 
 from autopilot.control_types import FlightState, PositionSetpoint
 from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName
@@ -259,8 +259,12 @@ class SpinController:
         C[0, n_f0 - 2] = 1.0  # nu_x
         C[1, n_f0 - 1] = 1.0  # nu_y
         C[2, n_f0:] = 1.0  # summed force deviation
-        Ad, Bd, _, _, _ = cont2discrete((A, B, C, np.zeros((3, m))), self.config.dt_s, method="zoh")
-        return np.asarray(Ad), np.asarray(Bd), C
+        # zero-order hold: expm of the augmented matrix (as scipy.signal.cont2discrete "zoh"
+        # computes it; scipy.signal itself costs over a second of import at every start)
+        n = A.shape[0]
+        em = np.vstack((np.hstack((A, B)), np.zeros((B.shape[1], n + B.shape[1]))))
+        ms = expm(self.config.dt_s * em)[:n, :]
+        return np.asarray(ms[:, :n]), np.asarray(ms[:, n:]), C
 
     # ---- outer loops ------------------------------------------------------------------------
     def _outer(self, st: FlightState, sp: PositionSetpoint, dt: float) -> tuple[Array, float]:

@@ -1,5 +1,6 @@
-"""The on-disk store of spin-up plans (:mod:`autopilot.plan_cache`): a plan saved is the plan
-loaded, a file that cannot be read is refused with a message and counts as missing."""
+"""The stores of spin-up plans (:mod:`autopilot.plan_cache`): a plan saved is the plan loaded, a
+file that cannot be read is refused with a message and counts as missing, the user's store comes
+before the shipped plans, and the shipped plans are those the default autopilot prepares."""
 
 from __future__ import annotations
 
@@ -8,8 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autopilot.core import Autopilot
 from autopilot.ftc.spinup_plan import NX, SpinupPlan
-from autopilot.plan_cache import DiskPlanCache
+from autopilot.params import ParamStore
+from autopilot.plan_cache import PACKAGE_DIR, PACKAGED_VEHICLES, DiskPlanCache
+from ftc_common.vehicle import load_vehicle
 
 
 def _plan(seed: int) -> SpinupPlan:
@@ -49,3 +53,43 @@ def test_no_directory_keeps_plans_in_memory_only(tmp_path: Path) -> None:
     c = DiskPlanCache(None)
     c[("k",)] = _plan(3)
     assert c.get(("k",)) is not None and c.saved == 0
+
+
+def test_the_user_store_comes_before_the_shipped_plans(tmp_path: Path) -> None:
+    key = ("eth", (3,))
+    shipped, user = tmp_path / "shipped", tmp_path / "user"
+    DiskPlanCache(shipped, packaged=None)[key] = _plan(4)
+    c = DiskPlanCache(user, packaged=shipped)
+    got = c.get(key)
+    assert got is not None and (c.loaded, c.loaded_packaged) == (1, 1)
+    assert np.array_equal(got.forces_n, _plan(4).forces_n)
+    DiskPlanCache(user, packaged=None)[key] = _plan(5)
+    c2 = DiskPlanCache(user, packaged=shipped)
+    got2 = c2.get(key)
+    assert got2 is not None and c2.loaded_packaged == 0 and np.array_equal(got2.forces_n, _plan(5).forces_n)
+
+
+class _ShippedOnly(DiskPlanCache):
+    """The shipped plans only; a plan not there is a failure (nothing is computed)."""
+
+    def get(self, key: tuple[object, ...], default: object = None) -> SpinupPlan:  # type: ignore[override]
+        try:
+            return self[key]
+        except KeyError:
+            raise AssertionError(
+                "a plan an autopilot with the default parameters prepares is not shipped: the shipped plans "
+                "are stale; run `python -m autopilot.plan_cache --package`"
+            ) from None
+
+
+@pytest.mark.parametrize("vehicle", PACKAGED_VEHICLES)
+def test_the_shipped_plans_are_those_the_default_autopilot_prepares(vehicle: str) -> None:
+    store = _ShippedOnly(None, packaged=PACKAGE_DIR)
+    core = Autopilot(load_vehicle(vehicle), ParamStore())
+    for _ in core.prepare_spin(store):
+        pass
+    # every plan asked for was found among the shipped ones (a miss fails in get), none computed
+    planned = sum(r.ctrl._prepared is not None for r in core._spin_ready.values())  # controllers flying a plan
+    assert store.saved == 0 and store.loaded_packaged == planned
+    if vehicle == "eth":
+        assert planned == 4  # one per rotor (two rotors lost: no plan is flown)
