@@ -157,9 +157,23 @@ def main(args: argparse.Namespace) -> int:
 
     wall0 = time.monotonic()
     say(f"starting sim + autopilot (vehicle {vehicle}, seed {seed}, speed {speed:g})")
+
+    def starting(waited_s: float) -> None:
+        say(
+            f"still starting ({waited_s:.0f} s): the first run compiles the flight kernels (numba) and caches "
+            "them, once; later runs start in seconds"
+        )
+
     # clocked: the ground station acts at exact simulated times, so that a seed is one flight
     with sitl_pair(
-        out_dir, vehicle=vehicle, seed=seed, speed=speed, tlog=tlog, sim_args=("--gust", "0.3"), clocked=True
+        out_dir,
+        vehicle=vehicle,
+        seed=seed,
+        speed=speed,
+        tlog=tlog,
+        sim_args=("--gust", "0.3"),
+        clocked=True,
+        starting=starting,
     ) as pair:
         fig = fly(pair.gcs, plan, say)
         summary_path = pair.summary_path

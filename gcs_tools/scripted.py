@@ -32,6 +32,7 @@ from ftc_common.geo import HOME_ALT_MSL_M, HOME_LAT_DEG, HOME_LON_DEG, geodetic_
 from gcs_tools.sitl import SitlConfig, SitlProcesses  # noqa: E402
 
 NAN = math.nan
+STARTING_SAY_S = 5.0  # while the pair starts, how often sitl_pair(starting=...) is called [s wall]
 
 
 PORT_BLOCK = 3000  # ports per pytest-xdist worker, below Linux's ephemeral range (32768-60999)
@@ -182,10 +183,10 @@ class Gcs:
         while self.pump(0.0) is not None:
             pass
 
-    def run_until(self, t_s: float, timeout_s: float = 120.0) -> None:
+    def run_until(self, t_s: float, timeout_s: float = 120.0, idle: Callable[[], None] | None = None) -> None:
         """Clocked pair: let the simulator run to ``t_s`` [s] and return once it holds there with all
         the telemetry of the frames before it received (the autopilot answers a TIMESYNC after it has
-        sent them)."""
+        sent them). ``idle``: called between the waits (e.g. to say that the start takes long)."""
         clock = self.clock
         assert clock is not None, "run_until needs a clocked pair (sitl_pair(clocked=True))"
         end = time.monotonic() + timeout_s
@@ -197,6 +198,8 @@ class Gcs:
             if time.monotonic() > end:
                 raise AssertionError(f"timed out running the clock to {t_s:.3f} s; last texts: {self.texts[-5:]}")
             self.heartbeat()
+            if idle is not None:
+                idle()
             r, _, _ = select.select(fds, [], [], 0.05)
             if self.conn.port.fileno() in r:
                 self._drain()
@@ -370,6 +373,7 @@ def sitl_pair(
     clocked: bool = False,
     signing_key: Path | None = None,
     start_timeout_s: float = 180.0,
+    starting: Callable[[float], None] | None = None,
 ) -> Iterator[Pair]:
     """Start the pair (simulator first), connect a :class:`Gcs`, stop both on exit.
 
@@ -379,7 +383,8 @@ def sitl_pair(
     ground station (see :class:`Gcs`), so that the flight does not depend on wall timing; the first
     hold is at 0.2 s simulated, once the autopilot is heard. ``signing_key``: a key file; the
     autopilot signs its links with it and so does the Gcs. ``start_timeout_s``: wall seconds to
-    wait for the processes to start (a fresh checkout compiles its kernels first)."""
+    wait for the processes to start (a fresh checkout compiles its kernels first); ``starting``:
+    called with the wall seconds waited so far every few seconds while they start."""
     gcs_port, api_port, sim_port = free_udp_port(), free_udp_port(), free_udp_port()
     run_dir = workdir / "sitl"
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -415,13 +420,25 @@ def sitl_pair(
         key = load_key_file(signing_key)[0]
     gcs = Gcs(gcs_port, clock, signing_key=key)
     pair = Pair(procs, gcs, summary, gcs_port, api_port, sim_port, params)
+    t_start = time.monotonic()
+    next_say = t_start + STARTING_SAY_S
+
+    def waiting() -> None:
+        nonlocal next_say
+        now = time.monotonic()
+        if starting is not None and now >= next_say:
+            starting(now - t_start)
+            next_say = now + STARTING_SAY_S
+
     try:
         if clock is not None:
-            gcs.run_until(0.2, start_timeout_s)  # wall: the processes start (and may compile) meanwhile
+            # wall: the processes start (and may compile) meanwhile
+            gcs.run_until(0.2, start_timeout_s, idle=waiting)
         end = time.monotonic() + start_timeout_s
         while "HEARTBEAT" not in gcs.last:  # on the wall clock: a clocked simulator is held meanwhile
             if time.monotonic() > end:
                 raise AssertionError("timed out waiting for the first HEARTBEAT")
+            waiting()
             gcs.pump()
         if clock is not None:
             gcs.run_until(0.2)  # the same hold again, synchronised now that the autopilot is heard
