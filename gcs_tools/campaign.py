@@ -587,9 +587,11 @@ _RHO_RE = re.compile(r"rho [0-9.]+ -> ([0-9.]+)")
 
 
 def _fly_udp(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dict[str, Any]:
-    """The flight over UDP with the real processes (lockstep as fast as possible, free ports);
-    the fault is injected by MAV_CMD_INJECT_FAILURE when the simulated time reaches fault_at_s,
-    its true onset read from the simulator's run summary."""
+    """The flight over UDP with the real processes (lockstep as fast as possible, free ports),
+    clocked (:func:`gcs_tools.scripted.sitl_pair` ``clocked=True``): the ground station runs the
+    simulator's clock in steps of 0.1 s and acts while it holds, so that every command reaches the
+    vehicle at an exact simulated time and a seed is one flight. The fault is injected by
+    MAV_CMD_INJECT_FAILURE at fault_at_s, its true onset read from the simulator's run summary."""
     from autopilot.params import ParamStore
     from gcs_tools.flight_metrics import DetectionTracker
     from gcs_tools.scripted import sitl_pair
@@ -622,14 +624,11 @@ def _fly_udp(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dict[str,
             sim_args=("--gust", f"{f.gust_m_s:g}"),
             autopilot_args=tuple(ap_args),
             start_timeout_s=wall_limit_s,  # a loaded machine can take long to start two processes
+            clocked=True,
         ) as pair:
             gcs = pair.gcs
 
-            def pump() -> None:
-                check_wall(f"at {gcs.sim_time_s:.1f} s simulated")
-                msg = gcs.pump(0.05)
-                if msg is None:
-                    return
+            def on_message(msg: Any) -> None:
                 if msg.get_type() == "NAMED_VALUE_FLOAT":
                     name = str(msg.name)
                     if name == "FD_DET_T":
@@ -637,6 +636,18 @@ def _fly_udp(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dict[str,
                         det_t_s = float(msg.value)
                     elif name.startswith("LAM") and name[3:].isdigit():
                         lam_samples.append((msg.time_boot_ms * 1e-3, int(name[3:]), float(msg.value)))
+
+            gcs.on_message = on_message
+
+            def pump() -> None:
+                """The clock one step on (0.1 s, or to the next scheduled action)."""
+                check_wall(f"at {gcs.sim_time_s:.1f} s simulated")
+                t_now = gcs.sim_time_s
+                nxt = t_now + gcs.step_s
+                for t_event in (f.fault_at_s, f.duration_s):
+                    if t_now < t_event < nxt:
+                        nxt = t_event
+                gcs.run_until(nxt, max(1.0, wall_limit_s - (time.monotonic() - w0)))
 
             gcs.wait(gcs.prearm_ok, max(1.0, wall_limit_s - (time.monotonic() - w0)), "pre-arm checks")
             if gcs.command(400, 1.0) != 0:

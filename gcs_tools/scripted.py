@@ -152,6 +152,7 @@ class Gcs:
         self.clock = clock
         self.step_s = step_s
         self._sync_id = 0
+        self.on_message: Callable[[Any], None] | None = None  # called with every message received
 
     def heartbeat(self) -> None:
         now = time.monotonic()
@@ -176,6 +177,8 @@ class Gcs:
             self.texts.append((self.rx_time_s, m.severity, m.text))
         if self.clock is None:
             self.sim_time_s = self.rx_time_s
+        if self.on_message is not None:
+            self.on_message(m)
         return m
 
     def _drain(self) -> None:

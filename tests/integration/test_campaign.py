@@ -192,7 +192,7 @@ def test_interrupted_run_keeps_what_finished_and_resumes(
     assert len((out / "summary.md").read_text().splitlines()) > 6
 
 
-def test_one_flight_over_udp(tmp_path: Path) -> None:
+def test_one_flight_over_udp_is_one_flight_on_a_rerun(tmp_path: Path) -> None:
     spec = parse_spec(
         """
         [campaign]
@@ -215,3 +215,7 @@ def test_one_flight_over_udp(tmp_path: Path) -> None:
     assert 0.0 < r["det_latency_s"] < 0.2 and abs(r["lambda_err"]) < 0.15
     assert r["controller"] == "ftc_partial" and not r["crashed"] and r["success"]
     assert math.isfinite(r["alt_loss_m"]) and math.isfinite(r["drift_max_m"]) and r["sim_s"] > 5.0
+    # clocked: the ground station acts at exact simulated times, so the rerun is the same flight
+    again = tmp_path / "again"
+    run_campaign(spec, again, workers=1, transport="udp", progress=False)
+    assert _comparable(read_results(again)) == _comparable([r])
