@@ -32,7 +32,6 @@ from types import FrameType
 
 from autopilot.core import Autopilot
 from autopilot.frame_budget import SPIN_CONTROLLERS, FrameBudget, phase_of
-from autopilot.gc_pacing import GcPacer
 from autopilot.gcs_link import GcsLink, LinkEvent
 from autopilot.interfaces import AckResult, Severity, StatusText, VehicleSnapshot
 from autopilot.params import ParamStore
@@ -40,6 +39,7 @@ from autopilot.plan_cache import DiskPlanCache, default_dir
 from autopilot.signing import DEFAULT_KEY_FILE, SigningKeyError, SigningState
 from autopilot.sim_link import SimLink, merge_frames
 from autopilot.warmup import warm_up
+from ftc_common.gc_pacing import GcPacer
 from ftc_common.messages import ActuatorCommand
 from ftc_common.px4 import API_PORT, GCS_PORT, SIM_PORT, Px4Mode
 from ftc_common.tlog import TlogWriter
@@ -265,7 +265,7 @@ class AutopilotProcess:
             if not self.running:
                 return
         # the prepared controllers and plans live as long as the process: frozen, out of the
-        # cyclic collector; its passes run between frames from now on (autopilot/gc_pacing.py)
+        # cyclic collector; its passes run between frames from now on (ftc_common/gc_pacing.py)
         self.gc_pacer.start()
         if not self.quiet:
             print(
@@ -288,7 +288,8 @@ class AutopilotProcess:
         frames = 0
         last_act: ActuatorCommand | None = None
         while self.running:
-            self.gc_pacer.idle()  # the previous frame's answer is out: the collector's turn
+            # the previous frame's answer is out (the simulator steps now): the collector's turn
+            self.gc_pacer.idle()
             wall = time.monotonic()
             if frames == 0 and wall - last_hello > 0.2:
                 sim.hello()

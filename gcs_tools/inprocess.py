@@ -15,11 +15,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from autopilot.core import Autopilot
-from autopilot.gc_pacing import GcPacer
 from autopilot.interfaces import AckResult, BatteryState, CommandOutcome, StatusText, VehicleCommand
 from autopilot.params import ParamStore
 from autopilot.plan_cache import shared_store
 from autopilot.warmup import warm_up
+from ftc_common.gc_pacing import GcPacer
 from ftc_common.vehicle import VehicleParams, load_vehicle
 from sim.config import SimConfig
 from sim.physics import RigidBodyState

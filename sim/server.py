@@ -48,6 +48,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from ftc_common.esc_messages import MAVLink_esc_status_message  # noqa: E402
+from ftc_common.gc_pacing import GcPacer  # noqa: E402
 from ftc_common.mavframe import decode_datagram  # noqa: E402
 from ftc_common.messages import ActuatorCommand  # noqa: E402
 from sim.free_run import EscHold, FreeRunStats, PaceMonitor, pace_warning  # noqa: E402
@@ -141,6 +142,9 @@ class SimServer:
         self.max_lag_s = max_lag_s
         self.log = log
         self.free = FreeRunStats()
+        # the cyclic collector's passes run while the autopilot computes its answer, never inside
+        # the simulator's own frame work (ftc_common/gc_pacing.py)
+        self.gc_pacer = GcPacer()
         self.esc = EscHold(sim.vehicle.n_rotors, self.free)
         self.pace_reports: list[str] = []  # the pace warnings logged (free-running)
         self.duration_us = None if duration_s is None else round(duration_s * 1e6)
@@ -432,6 +436,13 @@ class SimServer:
         """Serve until stopped (signal, ``duration_s``); return the reason."""
         while self.peer is None and self._stop_reason is None:
             self.poll(0.2)
+        self.gc_pacer.start()
+        try:
+            return self._run()
+        finally:
+            self.gc_pacer.stop()
+
+    def _run(self) -> str:
         if not self.lockstep:
             self._run_free()
             return self._stop_reason or "stopped"
@@ -461,6 +472,7 @@ class SimServer:
             self._cmd = None
             self._peer_changed = False
             self.send_frame(frame, hb, truth)
+            self.gc_pacer.idle()  # the autopilot computes now
             last_send = time.monotonic()
             while self._cmd is None and self._stop_reason is None:
                 remaining = last_send + self.resend_s - time.monotonic()
@@ -530,6 +542,7 @@ class SimServer:
             hb, truth = self._due_flags(t)
             self.esc.start_frame(t)
             self.send_frame(frame, hb, truth)
+            self.gc_pacer.idle()  # the autopilot computes now
             end = due + period
             while self._stop_reason is None and not self.esc.answered and (left := end - clock()) > 0:
                 self.poll(min(left, 0.1))

@@ -1,4 +1,4 @@
-"""The garbage collector's passes between frames (:mod:`autopilot.gc_pacing`): off while the
+"""The garbage collector's passes between frames (:mod:`ftc_common.gc_pacing`): off while the
 pacer runs, a pass when CPython's thresholds say so, cycles reclaimed, on again after stop."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import gc
 import weakref
 
-from autopilot.gc_pacing import GcPacer
+from ftc_common.gc_pacing import GcPacer
 
 
 class _Node:
