@@ -39,6 +39,7 @@ from autopilot.plan_cache import DiskPlanCache, default_dir
 from autopilot.signing import DEFAULT_KEY_FILE, SigningKeyError, SigningState
 from autopilot.sim_link import SimLink, merge_frames
 from autopilot.warmup import warm_up
+from ftc_common.blas import one_blas_thread
 from ftc_common.gc_pacing import GcPacer
 from ftc_common.messages import ActuatorCommand
 from ftc_common.px4 import API_PORT, GCS_PORT, SIM_PORT, Px4Mode
@@ -453,6 +454,7 @@ class AutopilotProcess:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="autopilot: %(message)s")
+    one_blas_thread()
     try:
         proc = AutopilotProcess(args)
     except VehicleFileError as e:

@@ -19,6 +19,7 @@ from autopilot.interfaces import AckResult, BatteryState, CommandOutcome, Status
 from autopilot.params import ParamStore
 from autopilot.plan_cache import shared_store
 from autopilot.warmup import warm_up
+from ftc_common.blas import one_blas_thread
 from ftc_common.gc_pacing import GcPacer
 from ftc_common.vehicle import VehicleParams, load_vehicle
 from sim.config import SimConfig
@@ -63,6 +64,7 @@ class InProcessPair:
         prepare: bool = True,
         pace_gc: bool = False,
     ) -> None:
+        one_blas_thread()  # as the processes run (process-wide)
         v = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
         self.vehicle = v
         self.sim = Simulator(v, sim_config or SimConfig(), seed)

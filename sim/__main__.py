@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+from ftc_common.blas import one_blas_thread
 from ftc_common.px4 import SIM_PORT
 from ftc_common.vehicle import VehicleFileError, load_vehicle
 from sim.config import GpsConfig, SimConfig, WindConfig, load_scenario
@@ -66,6 +67,7 @@ def _fail(msg: str) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    one_blas_thread()
     try:
         vehicle = load_vehicle(args.vehicle)
     except VehicleFileError as e:
