@@ -28,6 +28,7 @@ import logging
 import signal
 import sys
 import time
+from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
 
@@ -39,6 +40,8 @@ from autopilot.params import ParamStore
 from autopilot.plan_cache import DiskPlanCache, default_dir
 from autopilot.signing import DEFAULT_KEY_FILE, SigningKeyError, SigningState
 from autopilot.sim_link import SimLink, merge_frames
+from autopilot.ulog import Sink
+from autopilot.ulog_logger import FlightLogger, LogInfo
 from autopilot.warmup import warm_up
 from ftc_common.messages import ActuatorCommand
 from ftc_common.px4 import API_PORT, GCS_PORT, SIM_PORT, Px4Mode
@@ -74,6 +77,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "whoever made it (GCS, --set, autotuner; default ./ftc_params.json; a corrupt file is reported and ignored)",
     )
     ap.add_argument("--tlog", type=Path, default=None, help="record the GCS link to this tlog")
+    ap.add_argument(
+        "--log-dir",
+        default="logs",
+        metavar="DIR",
+        help="write one ULog per arming to DIR/YYYY-MM-DD/HH_MM_SS.ulg (UTC wall clock in the name only; "
+        "timestamps inside are simulated us; default ./logs, as PX4; '' = no ULog)",
+    )
     ap.add_argument(
         "--signing-key",
         type=Path,
@@ -213,6 +223,9 @@ class AutopilotProcess:
             link_id=1,
         )
         self.links = (self.gcs, self.api)
+        self.log_dir = Path(args.log_dir) if args.log_dir else None
+        self.ulog_path: Path | None = None  # the ULog being written
+        self.ulog = FlightLogger(self.params, model.n_rotors, self._open_ulog, LogInfo(vehicle=str(args.vehicle)))
         self.running = True
         self.stop_reason = ""
         self.pending_sim: list[int] = []
@@ -230,6 +243,29 @@ class AutopilotProcess:
         except OSError as e:
             log.warning("cannot save parameters to %s after %s changed: %s", self.param_file, name, e)
 
+    def _open_ulog(self) -> Sink | None:
+        """A new ULog file for this arming: ``--log-dir/YYYY-MM-DD/HH_MM_SS.ulg`` from the UTC
+        wall clock (a suffix if that name exists), unbuffered (the logger writes whole messages
+        once a second); None (and a warning) if it cannot be created or logging is off."""
+        if self.log_dir is None:
+            return None
+        now = datetime.now(UTC)
+        folder = self.log_dir / now.strftime("%Y-%m-%d")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            stem = now.strftime("%H_%M_%S")
+            path = folder / f"{stem}.ulg"
+            k = 1
+            while path.exists():
+                path = folder / f"{stem}_{k}.ulg"
+                k += 1
+            f = open(path, "xb", buffering=0)  # noqa: SIM115 - closed by the logger at disarming
+        except OSError as e:
+            self._broadcast(StatusText(self.core.time_us, Severity.WARNING, f"ULog not written: {e}"))
+            return None
+        self.ulog_path = path
+        return f
+
     def _tap(self, raw: bytes) -> None:
         if self.tlog is not None:
             self.tlog.write(raw, int(time.time() * 1e6))
@@ -239,6 +275,7 @@ class AutopilotProcess:
         self.stop_reason = why
 
     def _broadcast(self, st: StatusText) -> None:
+        self.ulog.text(st)
         for link in self.links:
             link.send_statustext(st)
         if not self.quiet:
@@ -284,8 +321,12 @@ class AutopilotProcess:
         next_timeout_report = 0.0
         frames = 0
         last_act: ActuatorCommand | None = None
+        last_ulog_flush = 0.0
         while self.running:
             wall = time.monotonic()
+            if wall - last_ulog_flush >= 1.0:  # the log reaches the file at least once a wall second
+                self.ulog.flush()
+                last_ulog_flush = wall
             if frames == 0 and wall - last_hello > 0.2:
                 sim.hello()
                 last_hello = wall
@@ -346,6 +387,7 @@ class AutopilotProcess:
             self._link_loss(wall)
             for st in core.drain_texts():
                 self._broadcast(st)
+            self.ulog.on_frame(core, frame.imu)
             snapshot = _LazySnapshot(core)
             for link in self.links:
                 link.service(snapshot, frame.imu.time_us)
@@ -433,6 +475,7 @@ class AutopilotProcess:
             self.core.say(Severity.INFO, "GCS connection regained")
 
     def close(self) -> None:
+        self.ulog.close()
         for link in self.links:
             link.close()
         self.sim.close()

@@ -69,6 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sim-port", type=int, default=4560)
     p.add_argument("--tlog", default=None, help="autopilot writes a tlog of its GCS link")
     p.add_argument(
+        "--log-dir",
+        default=None,
+        metavar="DIR",
+        help="autopilot writes one ULog per arming to DIR/YYYY-MM-DD/HH_MM_SS.ulg (default ./logs, as PX4; '' = none)",
+    )
+    p.add_argument(
         "--params", default="ftc_params.json", help="autopilot parameter file, kept across restarts (%(default)s)"
     )
     p.add_argument("--fault", action="append", default=[], metavar="SPEC", help="simulator fault (repeatable)")
@@ -243,6 +249,7 @@ def _run(args: argparse.Namespace) -> int:
                 api_port=args.api_port,
                 sim_port=args.sim_port,
                 tlog=args.tlog,
+                log_dir=args.log_dir,
                 params=args.params,
                 faults=tuple(args.fault),
                 gps=args.gps,

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from autopilot.core import Autopilot
 from autopilot.interfaces import AckResult, BatteryState, CommandOutcome, StatusText, VehicleCommand
 from autopilot.params import ParamStore
+from autopilot.ulog import Sink
+from autopilot.ulog_logger import FlightLogger
 from ftc_common.vehicle import VehicleParams, load_vehicle
 from sim.config import SimConfig
 from sim.physics import RigidBodyState
@@ -58,6 +60,7 @@ class InProcessPair:
         model: VehicleParams | None = None,
         log: bool = True,
         prepare: bool = True,
+        ulog: Callable[[], Sink | None] | None = None,
     ) -> None:
         v = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
         self.vehicle = v
@@ -79,6 +82,9 @@ class InProcessPair:
             gc.collect()
             gc.freeze()
         self.log = FlightLog() if log else None
+        # ``ulog``: where the autopilot's ULog of each arming goes, as in the process
+        self.ulog = FlightLogger(self.params, (model or v).n_rotors, ulog) if ulog is not None else None
+        self.ulog_s = 0.0  # CPU time spent in the logger [s] (time.thread_time)
 
     @property
     def t_s(self) -> float:
@@ -112,7 +118,16 @@ class InProcessPair:
             lg.torque_sp.append(self.ap.wrench.torque_n_m)
             lg.thrust_sp.append(self.ap.wrench.thrust_n)
             lg.controller.append(self.ap.controller)
-            lg.texts.extend(self.ap.drain_texts())
+        if self.log is not None or self.ulog is not None:
+            texts = self.ap.drain_texts()
+            if self.log is not None:
+                self.log.texts.extend(texts)
+            if self.ulog is not None:
+                t0 = time.thread_time()
+                for text in texts:
+                    self.ulog.text(text)
+                self.ulog.on_frame(self.ap, fr.imu)
+                self.ulog_s += time.thread_time() - t0
         self.sim.advance(cmd)
 
     def run_for(self, seconds: float) -> None:

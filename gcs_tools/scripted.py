@@ -375,7 +375,8 @@ def sitl_pair(
 
     The run's files go to ``workdir/sitl/``: ``sim_summary.json`` (the simulator's run summary),
     ``params.json`` (the autopilot's parameter file, removed first so that every run starts from the
-    defaults) and ``logs/`` (each process's output). ``clocked``: the simulator's clock is held by the
+    defaults), ``logs/`` (each process's output) and ``ulog/`` (the autopilot's ULogs, one per
+    arming, ``ulog/YYYY-MM-DD/HH_MM_SS.ulg``). ``clocked``: the simulator's clock is held by the
     ground station (see :class:`Gcs`), so that the flight does not depend on wall timing; the first
     hold is at 0.2 s simulated, once the autopilot is heard. ``signing_key``: a key file; the
     autopilot signs its links with it and so does the Gcs. ``start_timeout_s``: wall seconds to
@@ -402,6 +403,7 @@ def sitl_pair(
         sim_port=sim_port,
         params=str(params),
         tlog=None if tlog is None else str(tlog),
+        log_dir=str(run_dir / "ulog"),
         sim_args=("--summary-out", str(summary), *control, *sim_args),
         signing_key=None if signing_key is None else str(signing_key),
         autopilot_args=("--quiet", *autopilot_args),

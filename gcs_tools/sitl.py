@@ -34,6 +34,7 @@ class SitlConfig:
     api_port: int = API_PORT
     sim_port: int = SIM_PORT
     tlog: str | None = None
+    log_dir: str | None = None  # the autopilot's ULog folder (None: its default ./logs; "": none)
     params: str | None = None
     faults: tuple[str, ...] = ()
     gps: str | None = None
@@ -62,6 +63,8 @@ class SitlConfig:
         argv += ["--api-port", str(self.api_port), "--speed", f"{self.speed:g}"]
         if self.tlog is not None:
             argv += ["--tlog", self.tlog]
+        if self.log_dir is not None:
+            argv += ["--log-dir", self.log_dir]
         if self.params is not None:
             argv += ["--params", self.params]
         if self.signing_key is not None:
