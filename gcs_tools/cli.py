@@ -181,8 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_nonneg_float, default=1.0, help="pacing factor, 0 = as fast as possible")
     p.add_argument("--out", default="udp:127.0.0.1:14550", help="udp:HOST:PORT (default %(default)s)")
 
-    p = sub.add_parser("plot", help="plot a tlog to PNG")
-    p.add_argument("tlog", help="IN.tlog")
+    p = sub.add_parser("plot", help="plot a tlog or a ULog to PNG")
+    p.add_argument("tlog", help="IN.tlog or IN.ulg (read with pyulog)")
     p.add_argument("-o", "--output", required=True, help="OUT.png")
     p.add_argument("--title", default=None)
 

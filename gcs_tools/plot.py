@@ -1,10 +1,15 @@
-"""``ftc plot IN.tlog -o OUT.png``: report-style figures from a tlog (matplotlib, Agg backend).
+"""``ftc plot IN.tlog|IN.ulg -o OUT.png``: report-style figures from a tlog or a ULog (matplotlib, Agg backend).
 
 Only standard messages are used, so tlogs recorded from a real PX4 SITL work too: ATTITUDE (Euler
 angles, body rates), ACTUATOR_OUTPUT_STATUS or SERVO_OUTPUT_RAW (rotor commands), ESC_STATUS
 (rotor speeds), NAMED_VALUE_FLOAT (rotor effectiveness LAM1..LAM4, LAM1_CTL..LAM4_CTL and any other values such as
 thrust / torques), LOCAL_POSITION_NED / GLOBAL_POSITION_INT (position, altitude). Vertical lines
 mark HEARTBEAT custom_mode changes and STATUSTEXTs about faults, detection and FTC.
+
+A ULog (``.ulg``, the autopilot's flight log or PX4's) is read with pyulog: PX4's topics
+vehicle_attitude (Euler angles), vehicle_angular_velocity (body rates), actuator_motors (rotor
+commands), vehicle_local_position (position, altitude) and the autopilot's own ftc_rotor_fdi
+(LAMi, LAMi_CTL); vehicle_status marks mode and arming changes, logged messages the events.
 
 Time axis: the vehicle's boot time in seconds (time_boot_ms / time_usec of the messages, i.e.
 simulated time in SITL), so runs faster than real time plot on their own time scale.
@@ -14,6 +19,7 @@ from __future__ import annotations
 
 import math
 import re
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,6 +104,86 @@ def extract_series(path: str | Path, target_system: int = 1) -> TlogSeries:
     return out
 
 
+def _quat_euler_deg(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZYX Euler angles [deg] of an (N, 4) array of [w, x, y, z] quaternions."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.degrees(roll), np.degrees(pitch), np.degrees(yaw)
+
+
+# PX4 vehicle_status.nav_state -> mode label (the modes a multicopter flies)
+_NAV_STATE_LABEL = {
+    0: "MANUAL", 1: "ALTCTL", 2: "POSCTL", 3: "AUTO.MISSION", 4: "AUTO.LOITER", 5: "AUTO.RTL", 10: "ACRO",
+    12: "DESCEND", 14: "OFFBOARD", 15: "STABILIZED", 17: "AUTO.TAKEOFF", 18: "AUTO.LAND",
+}  # fmt: skip
+
+
+def extract_ulog_series(path: str | Path) -> TlogSeries:
+    """Read a ULog with pyulog and collect the series and events :func:`plot_tlog` draws
+    (ValueError naming the problem if it is not a ULog)."""
+    from pyulog import ULog
+    from pyulog.core import ULogException
+
+    try:
+        ulog = ULog(str(path))
+    except (ULogException, struct.error, UnicodeDecodeError, IndexError) as e:
+        raise ValueError(f"{path}: not a readable ULog file: {e}") from None
+    out = TlogSeries()
+    data = {d.name: d.data for d in ulog.data_list if d.multi_id == 0}
+
+    def add(name: str, ts: np.ndarray, vs: np.ndarray) -> None:
+        ok = np.isfinite(vs)
+        if ok.any():
+            out.series[name] = ([float(t) for t in ts[ok]], [float(v) for v in vs[ok]])
+
+    for d in data.values():
+        out.messages += len(d["timestamp"])
+    if "vehicle_attitude" in data:
+        d = data["vehicle_attitude"]
+        ts = d["timestamp"] * 1e-6
+        q = np.column_stack([d[f"q[{i}]"] for i in range(4)]).astype(float)
+        for key, vs in zip(("euler.roll", "euler.pitch", "euler.yaw"), _quat_euler_deg(q), strict=True):
+            add(key, ts, vs)
+    if "vehicle_angular_velocity" in data:
+        d = data["vehicle_angular_velocity"]
+        for key, i in (("rate.p", 0), ("rate.q", 1), ("rate.r", 2)):
+            add(key, d["timestamp"] * 1e-6, d[f"xyz[{i}]"].astype(float))
+    if "actuator_motors" in data:
+        d = data["actuator_motors"]
+        for i in range(12):
+            if f"control[{i}]" in d:
+                add(f"cmd.{i + 1}", d["timestamp"] * 1e-6, d[f"control[{i}]"].astype(float))
+    if "ftc_rotor_fdi" in data:
+        d = data["ftc_rotor_fdi"]
+        i = 0
+        while f"lambda_est[{i}]" in d:
+            add(f"lam.LAM{i + 1}", d["timestamp"] * 1e-6, d[f"lambda_est[{i}]"].astype(float))
+            add(f"lam.LAM{i + 1}_CTL", d["timestamp"] * 1e-6, d[f"lambda_ctl[{i}]"].astype(float))
+            i += 1
+    if "vehicle_local_position" in data:
+        d = data["vehicle_local_position"]
+        ts = d["timestamp"] * 1e-6
+        add("pos.N", ts, d["x"].astype(float))
+        add("pos.E", ts, d["y"].astype(float))
+        add("alt.local", ts, -d["z"].astype(float))
+    if "vehicle_status" in data:
+        d = data["vehicle_status"]
+        last: tuple[int, int] | None = None
+        for t, nav, arm in zip(d["timestamp"], d["nav_state"], d["arming_state"], strict=True):
+            state = (int(nav), int(arm))
+            if last is not None and state[0] != last[0]:
+                out.events.append(PlotEvent(t * 1e-6, "mode", _NAV_STATE_LABEL.get(state[0], f"nav_state {state[0]}")))
+            if last is not None and state[1] != last[1]:
+                out.events.append(PlotEvent(t * 1e-6, "armed", "armed" if state[1] == 2 else "disarmed"))
+            last = state
+    for m in ulog.logged_messages:
+        if EVENT_PATTERN.search(m.message):
+            out.events.append(PlotEvent(m.timestamp * 1e-6, "status", m.message))
+    return out
+
+
 def _own_time_s(msg: Message) -> float | None:
     fields = msg.get_fieldnames()
     if "time_boot_ms" in fields:
@@ -152,13 +238,18 @@ def plot_tlog(path: str | Path, out_png: str | Path, title: str | None = None) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = extract_series(path)
+    is_ulog = Path(path).suffix.lower() == ".ulg"
+    data = extract_ulog_series(path) if is_ulog else extract_series(path)
     _drop_idle_speeds(data)
     if "euler.yaw" in data.series:  # unwrap so a spinning vehicle's yaw grows like in the report
         ts, yaw = data.series["euler.yaw"]
         data.series["euler.yaw"] = (ts, [float(v) for v in np.degrees(np.unwrap(np.radians(yaw)))])
     if data.messages == 0:
-        raise ValueError(f"{path}: no MAVLink messages from the vehicle in this tlog")
+        raise ValueError(
+            f"{path}: no logged data in this ULog"
+            if is_ulog
+            else f"{path}: no MAVLink messages from the vehicle in this tlog"
+        )
     panels: list[tuple[str, str, list[str]]] = []
     s = data.series
     if data.has("euler."):
@@ -172,8 +263,8 @@ def plot_tlog(path: str | Path, out_png: str | Path, title: str | None = None) -
         panels.append(("Rotor speeds", "[rad/s]", speed_keys))
     lam_keys = sorted(k for k in s if k.startswith("lam."))
     if lam_keys:
-        title = "Rotor effectiveness (LAMi: estimate, LAMi_CTL: used by the controller)"
-        panels.append((title, "lambda [-]", lam_keys))
+        lam_title = "Rotor effectiveness (LAMi: estimate, LAMi_CTL: used by the controller)"
+        panels.append((lam_title, "lambda [-]", lam_keys))
     nvf_keys = sorted(k for k in s if k.startswith("nvf."))
     thrust_keys = [k for k in nvf_keys if "THR" in k.upper()]
     other_keys = [k for k in nvf_keys if k not in thrust_keys]

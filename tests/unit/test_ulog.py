@@ -196,3 +196,35 @@ def test_sync_flush_once_a_simulated_second(flight_log: tuple[InProcessPair, _Fi
     u = ULog(str(files.paths[0]))
     dur_s = (u.last_timestamp - u.start_timestamp) * 1e-6
     assert math.floor(dur_s) - 1 <= n_sync <= math.ceil(dur_s)
+
+
+def test_ftc_plot_takes_a_ulog(
+    flight_log: tuple[InProcessPair, _Files], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gcs_tools import cli
+    from gcs_tools.plot import extract_ulog_series
+
+    _, files = flight_log
+    data = extract_ulog_series(files.paths[0])
+    for key in ("euler.roll", "rate.p", "cmd.1", "lam.LAM2", "lam.LAM2_CTL", "alt.local", "pos.N"):
+        assert key in data.series, key
+    assert "cmd.5" not in data.series  # the outputs the vehicle lacks (NaN) are not drawn
+    assert max(data.series["alt.local"][1]) > 2.5
+    kinds = {e.kind for e in data.events}
+    assert {"mode", "armed", "status"} <= kinds
+    assert any("Motor 2 failure" in e.text for e in data.events)
+    png = tmp_path / "f.png"
+    assert cli.main(["plot", str(files.paths[0]), "-o", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_ftc_plot_refuses_a_bad_ulog_naming_the_problem(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gcs_tools import cli
+
+    bad = tmp_path / "bad.ulg"
+    bad.write_bytes(b"not a ulog file at all" * 4)
+    assert cli.main(["plot", str(bad), "-o", str(tmp_path / "x.png")]) == 2
+    err = capsys.readouterr().err
+    assert "not a readable ULog file" in err and "header" in err
+    assert not (tmp_path / "x.png").exists()
