@@ -22,7 +22,8 @@ no counterpart of a PX4 field it is left out, never filled with a made-up value:
 STATUSTEXTs become LOGGING messages (those said before the arming that opened the file, e.g.
 "Armed", are written first); parameter changes during the flight are written as changed
 parameters. Timestamps are simulated microseconds. Encoding happens only when a topic is due
-(one comparison per frame otherwise); the encoded bytes collect in memory and reach the file once
+(one comparison per frame otherwise; the topics' phases are spread over the frames of their
+interval, so no frame encodes them all); the encoded bytes collect in memory and reach the file once
 per simulated second (with a SYNC message) or when the edge calls :meth:`FlightLogger.flush`
 (the process: once per wall second), and at disarming.
 """
@@ -253,7 +254,8 @@ class FlightLogger:
         self._pending.clear()
         self.writer = w
         self.files += 1
-        self._due = {name: t for name in self.topics}
+        # the 50 Hz topics spread over the five frames of their interval: no frame encodes all
+        self._due = {name: t + (i % 5) * 4000 for i, name in enumerate(self.topics)}
         self._next_any = t
         self._last_flush_us = t
         self._status_key = self._fd_key = ()
