@@ -241,6 +241,10 @@ class Commander:
         """Move the hold point (local NED), e.g. from a scripted position step."""
         self.hold_sp = pos_ned_m
 
+    def enter(self, mode: Px4Mode) -> None:
+        """Enter ``mode`` now, its checks done by the caller (OFFBOARD: the set point stream)."""
+        self._enter(mode, self._state)
+
     def request_mode(self, mode: Px4Mode, reason: str) -> None:
         """Internal mode change (failsafes); says why."""
         if mode != self.mode:

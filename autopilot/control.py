@@ -311,9 +311,10 @@ class PositionController:
         vy = fy + (g.xy_p * (sy - py) if math.isfinite(sy) else 0.0)
         vz = fz + (g.z_p * (sz - pz) if math.isfinite(sz) else 0.0)
         n = math.hypot(vx, vy)
-        if n > g.xy_vel_max_m_s:
+        if n > g.xy_vel_max_m_s:  # (NaN, an axis without velocity loop, compares False)
             vx, vy = vx * g.xy_vel_max_m_s / n, vy * g.xy_vel_max_m_s / n
-        vz = _clamp(vz, -g.z_vel_max_up_m_s, g.z_vel_max_dn_m_s)
+        if math.isfinite(vz):
+            vz = _clamp(vz, -g.z_vel_max_up_m_s, g.z_vel_max_dn_m_s)
         return (vx, vy, vz)
 
     def update(self, state: FlightState, sp: PositionSetpoint, dt: float) -> AttitudeSetpoint:
@@ -323,9 +324,12 @@ class PositionController:
         self.vel_sp = vsp
         vx, vy, vz = state.vel_ned_m_s
         ex, ey, ez = vsp[0] - vx, vsp[1] - vy, vsp[2] - vz
-        ax = g.xy_vel_p * ex + self.int_xy[0]
-        ay = g.xy_vel_p * ey + self.int_xy[1]
-        az = g.z_vel_p * ez + self.int_z
+        ffx, ffy, ffz = sp.acc_ff_ned_m_s2
+        # an axis without velocity loop (NaN: acceleration only) has no error and no integrator
+        ex, ey, ez = (e if math.isfinite(e) else 0.0 for e in (ex, ey, ez))
+        ax = g.xy_vel_p * ex + self.int_xy[0] + ffx
+        ay = g.xy_vel_p * ey + self.int_xy[1] + ffy
+        az = g.z_vel_p * ez + self.int_z + ffz
         # horizontal acceleration limit (also bounds the integrators' effect)
         n = math.hypot(ax, ay)
         sat_xy = n > g.acc_hor_max_m_s2

@@ -35,6 +35,9 @@ class PositionSetpoint:
     vel_ff_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
     landing: bool = False  # descend at the land speed until touchdown
+    # acceleration feed-forward on the velocity loop's output [m/s^2] (offboard); an axis whose
+    # position and velocity feed-forward are both NaN has its velocity loop off: acceleration only
+    acc_ff_ned_m_s2: Vec3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,14 @@ import numpy as np
 from autopilot.allocation import Allocator
 from autopilot.attitude_fd import AttitudeFailureDetector, AttitudeFdConfig
 from autopilot.autotune import AutotuneConfig, AutotuneSession, Gains, TuneMeasurement, can_start
-from autopilot.commander import Commander, CommanderSettings, Demand, PrearmStatus
+from autopilot.commander import (
+    IMPLEMENTED_MODES,
+    MAV_CMD_DO_SET_MODE,
+    Commander,
+    CommanderSettings,
+    Demand,
+    PrearmStatus,
+)
 from autopilot.control import (
     AttitudeController,
     AttitudeGains,
@@ -68,6 +75,7 @@ from autopilot.interfaces import (
     VehicleCommand,
     VehicleSnapshot,
 )
+from autopilot.offboard import OBL_ACTIONS, Offboard, attitude_wrench
 from autopilot.params import ParamStore
 from autopilot.sensor_fdi import (
     SENSOR_FDI_PARAMS,
@@ -110,6 +118,13 @@ TUNE_PASSES = 2  # relay cascade passes (the second starts from the first's gain
 HOME_FIXES = 20  # GPS fixes averaged for the home position (1 s at 20 Hz)
 ESC_STALE_US = 500_000  # ESC telemetry older than this is not reported
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+
+def _is_offboard(p: tuple[float, ...]) -> bool:
+    """DO_SET_MODE's params ask for PX4's OFFBOARD (custom mode, main mode 6)."""
+    return (
+        math.isfinite(p[0]) and int(p[0]) & 1 == 1 and math.isfinite(p[1]) and int(p[1]) == Px4Mode.OFFBOARD.main_mode
+    )
 
 
 @dataclass(frozen=True)
@@ -184,6 +199,7 @@ class Autopilot:
         self.spin: SpinController | PiSpinController | None = None
         # failure controllers built ahead (:meth:`prepare_spin`), by lost rotors
         self._spin_ready: dict[tuple[int, ...], _ReadySpin] = {}
+        self.offboard = Offboard()  # the offboard set point stream (autopilot/offboard.py)
         self.tuner: AutotuneSession | None = None
         self.tuner_cfg: AutotuneConfig | None = None
         self.tune_pass = 1
@@ -363,10 +379,44 @@ class Autopilot:
             return CommandOutcome(AckResult.IN_PROGRESS, pending=True)
         if cmd.command == MAV_CMD_DO_AUTOTUNE_ENABLE:
             return self._autotune_command(cmd)
+        if cmd.command == MAV_CMD_DO_SET_MODE and _is_offboard(cmd.params):
+            return self._offboard_mode()
         out = self.commander.handle_command(cmd, self.prearm())
         if cmd.command == 400 and out.result == AckResult.ACCEPTED and self.commander.armed:
             self._reset_controllers()
         return out
+
+    def _offboard_mode(self) -> CommandOutcome:
+        """DO_SET_MODE OFFBOARD: entered only in the air and after set points have come at
+        more than 2 Hz for 1 s (PX4); else TEMPORARILY_REJECTED, said."""
+        c = self.commander
+        if c.mode == Px4Mode.OFFBOARD:
+            return CommandOutcome(AckResult.ACCEPTED)
+        if not (c.armed and c.in_air):
+            self.say(Severity.CRITICAL, "Switching to Offboard is currently not available: take off first")
+            return CommandOutcome(AckResult.TEMPORARILY_REJECTED, "offboard needs a vehicle in the air")
+        if not self.offboard.stream_ok(self.time_us):
+            self.say(
+                Severity.CRITICAL, "Switching to Offboard is currently not available: no set point stream (> 2 Hz, 1 s)"
+            )
+            return CommandOutcome(AckResult.TEMPORARILY_REJECTED, "no offboard set point stream")
+        self.offboard.on_enter(self.state)
+        c.enter(Px4Mode.OFFBOARD)
+        return CommandOutcome(AckResult.ACCEPTED)
+
+    def _offboard_step(self, state: FlightState, sp: PositionSetpoint, dt: float) -> PositionSetpoint:
+        """In OFFBOARD: the failsafe on a lost stream (``COM_OF_LOSS_T``, ``COM_OBL_RC_ACT``),
+        else the set point to fly (an attitude target is flown by :meth:`on_frame`)."""
+        c = self.commander
+        if self.offboard.lost(self.time_us, float(self.params.get("COM_OF_LOSS_T"))):
+            act = int(self.params.get("COM_OBL_RC_ACT"))
+            mode = OBL_ACTIONS.get(act, Px4Mode.POSCTL)
+            if mode == Px4Mode.ALTCTL and Px4Mode.ALTCTL not in IMPLEMENTED_MODES:
+                mode = Px4Mode.POSCTL
+            self.failsafe = True
+            c.request_mode(mode, f"Failsafe: offboard lost, {mode.label}")
+            return c.update(state, 0.0).setpoint
+        return self.offboard.position_setpoint(state, sp, dt)
 
     def _autotune_command(self, cmd: VehicleCommand) -> CommandOutcome:
         """MAV_CMD_DO_AUTOTUNE_ENABLE: p1 = 1 start the relay tuning in hold, 0 abort."""
@@ -724,8 +774,13 @@ class Autopilot:
             return ActuatorCommand(t, self.controls, True)
 
         sp = cmd_out.setpoint
+        if self.commander.mode == Px4Mode.OFFBOARD:
+            sp = self._offboard_step(state, sp, dt)
         self.last_sp = sp
         if self.spin is not None:
+            if not all(math.isfinite(v) for v in sp.vel_ff_ned_m_s):  # an offboard acceleration-only axis
+                fx, fy, fz = (v if math.isfinite(v) else 0.0 for v in sp.vel_ff_ned_m_s)
+                sp = replace(sp, vel_ff_ned_m_s=(fx, fy, fz))
             out = self.spin.update(state, sp, dt)
             self.speed_cmd = out.speed_cmd_rad_s
             w_max = self.model.rotor_speed_max_rad_s
@@ -741,9 +796,16 @@ class Autopilot:
             self.extra["AXIS_ERR_DEG"] = out.axis_error_deg
             self._detect(imu)
             return ActuatorCommand(t, self.controls, True)
-        self.att_sp = self.pos_ctrl.update(state, sp, dt)
-        override = self._autotune_step(state) if self.tuner is not None else None
-        self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
+        att_tgt = self.offboard.attitude if self.commander.mode == Px4Mode.OFFBOARD else None
+        if att_tgt is not None:  # offboard attitude or body rates, plus thrust
+            thrust_max = self.model.n_rotors * self.model.rotor_force_max_n
+            self.att_sp, self.wrench, self.rate_sp = attitude_wrench(
+                att_tgt, state, self.att_ctrl, self.rate_ctrl, thrust_max, dt
+            )
+        else:
+            self.att_sp = self.pos_ctrl.update(state, sp, dt)
+            override = self._autotune_step(state) if self.tuner is not None else None
+            self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
         eff = self.effectiveness if self.controller == "ftc_partial" else None
         res = self.allocator.allocate(self.wrench, eff)
         if res.yaw_sacrificed and self.controller == "ftc_partial" and "yaw_given_up" not in self.extra:

@@ -69,6 +69,7 @@ from autopilot.interfaces import (
     VehicleCommand,
     VehicleSnapshot,
 )
+from autopilot.offboard_link import OFFBOARD_MESSAGES, handle_offboard_message
 from autopilot.params import ParamStore, ParamType, decode_param_value, encode_param_value
 from autopilot.signing import (
     MSG_ID_SETUP_SIGNING,
@@ -669,6 +670,9 @@ class GcsLink:
         elif mid == MSG_ID_SETUP_SIGNING:
             if self._target_ok(m):
                 self._on_setup_signing(m, peer)
+        elif mid in OFFBOARD_MESSAGES:  # the offboard service (autopilot/offboard_link.py)
+            if self._target_ok(m) and getattr(self.handler, "offboard", None) is not None:
+                handle_offboard_message(self.handler, m)  # type: ignore[arg-type]
         elif mid == M.MAVLINK_MSG_ID_TIMESYNC:
             if int(m.tc1) == 0:
                 now_ns = max(1, self._sim_us * 1000)
