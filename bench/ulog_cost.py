@@ -58,7 +58,7 @@ def fly(flight: str, seed: int, folder: Path) -> dict[str, Any]:
         return out
 
     ulog.on_frame = timed_log  # type: ignore[method-assign]
-    ap.on_frame = timed_core  # type: ignore[method-assign]
+    ap.on_frame = timed_core  # type: ignore[method-assign,assignment]
     assert pair.arm_and_takeoff(5.0)
     t_start = pair.t_s
     n0 = len(log_us)

@@ -13,7 +13,7 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import common as M  # noqa: E402
+from pymavlink.dialects.v20 import common as M  # noqa: E402, N812
 
 from autopilot.control_types import FlightState, PositionSetpoint  # noqa: E402
 from autopilot.interfaces import AckResult  # noqa: E402
