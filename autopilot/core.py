@@ -1030,6 +1030,9 @@ class Autopilot:
         )
         if not failed:
             return
+        # flown as a complete loss (also one first estimated partial, below FTC_SPIN_LAM): the
+        # vehicle is in an emergency (HEARTBEAT system_status), as after a declared complete loss
+        self.emergency = True
         names = "+".join(str(i + 1) for i in failed)
         if int(self.params.get("FTC_STRATEGY")) == 1:
             self.spin = PiSpinController(self.model, failed, PiSpinConfig())
