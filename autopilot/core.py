@@ -22,7 +22,6 @@ from autopilot.allocation import Allocator
 from autopilot.attitude_fd import AttitudeFailureDetector, AttitudeFdConfig
 from autopilot.autotune import AutotuneConfig, AutotuneSession, Gains, TuneMeasurement, can_start
 from autopilot.commander import (
-    IMPLEMENTED_MODES,
     MAV_CMD_DO_SET_MODE,
     Commander,
     CommanderSettings,
@@ -75,6 +74,7 @@ from autopilot.interfaces import (
     VehicleCommand,
     VehicleSnapshot,
 )
+from autopilot.manual_control import MANUAL_MODES, ManualControl, StickConfig
 from autopilot.offboard import OBL_ACTIONS, Offboard, attitude_wrench
 from autopilot.params import ParamStore
 from autopilot.sensor_fdi import (
@@ -120,11 +120,9 @@ ESC_STALE_US = 500_000  # ESC telemetry older than this is not reported
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 
-def _is_offboard(p: tuple[float, ...]) -> bool:
-    """DO_SET_MODE's params ask for PX4's OFFBOARD (custom mode, main mode 6)."""
-    return (
-        math.isfinite(p[0]) and int(p[0]) & 1 == 1 and math.isfinite(p[1]) and int(p[1]) == Px4Mode.OFFBOARD.main_mode
-    )
+def _is_mode(p: tuple[float, ...], mode: Px4Mode) -> bool:
+    """DO_SET_MODE's params ask for the PX4 ``mode`` (custom mode, its main mode; no sub mode)."""
+    return math.isfinite(p[0]) and int(p[0]) & 1 == 1 and math.isfinite(p[1]) and int(p[1]) == mode.main_mode
 
 
 @dataclass(frozen=True)
@@ -200,6 +198,8 @@ class Autopilot:
         # failure controllers built ahead (:meth:`prepare_spin`), by lost rotors
         self._spin_ready: dict[tuple[int, ...], _ReadySpin] = {}
         self.offboard = Offboard()  # the offboard set point stream (autopilot/offboard.py)
+        self.manual = ManualControl()  # MANUAL_CONTROL sticks (autopilot/manual_control.py)
+        self._manual_mode: Px4Mode | None = None
         self.tuner: AutotuneSession | None = None
         self.tuner_cfg: AutotuneConfig | None = None
         self.tune_pass = 1
@@ -379,8 +379,15 @@ class Autopilot:
             return CommandOutcome(AckResult.IN_PROGRESS, pending=True)
         if cmd.command == MAV_CMD_DO_AUTOTUNE_ENABLE:
             return self._autotune_command(cmd)
-        if cmd.command == MAV_CMD_DO_SET_MODE and _is_offboard(cmd.params):
+        if cmd.command == MAV_CMD_DO_SET_MODE and _is_mode(cmd.params, Px4Mode.OFFBOARD):
             return self._offboard_mode()
+        if cmd.command == MAV_CMD_DO_SET_MODE and _is_mode(cmd.params, Px4Mode.ALTCTL):
+            # ALTCTL (autopilot/manual_control.py): the altitude locks where it is entered
+            if self.commander.mode != Px4Mode.ALTCTL:
+                self.commander.enter(Px4Mode.ALTCTL)
+                if self.state is not None:
+                    self.commander.set_hold_target(self.state.pos_ned_m)
+            return CommandOutcome(AckResult.ACCEPTED)
         out = self.commander.handle_command(cmd, self.prearm())
         if cmd.command == 400 and out.result == AckResult.ACCEPTED and self.commander.armed:
             self._reset_controllers()
@@ -411,12 +418,49 @@ class Autopilot:
         if self.offboard.lost(self.time_us, float(self.params.get("COM_OF_LOSS_T"))):
             act = int(self.params.get("COM_OBL_RC_ACT"))
             mode = OBL_ACTIONS.get(act, Px4Mode.POSCTL)
-            if mode == Px4Mode.ALTCTL and Px4Mode.ALTCTL not in IMPLEMENTED_MODES:
-                mode = Px4Mode.POSCTL
             self.failsafe = True
             c.request_mode(mode, f"Failsafe: offboard lost, {mode.label}")
             return c.update(state, 0.0).setpoint
         return self.offboard.position_setpoint(state, sp, dt)
+
+    def _manual_step(self, state: FlightState, sp: PositionSetpoint, dt: float) -> PositionSetpoint:
+        """POSCTL / ALTCTL in the air: the sticks' set point (POSCTL without a joystick ever
+        heard: the commander's hold, as before). The locks are handed back to the commander, so
+        that its hold continues from them."""
+        c = self.commander
+        mc = self.manual
+        if self._manual_mode != c.mode:
+            mc.reset()
+            self._manual_mode = c.mode
+            if c.mode == Px4Mode.ALTCTL:  # (also entered by a failsafe) the altitude locks here
+                c.set_hold_target(state.pos_ned_m)
+                sp = PositionSetpoint(state.pos_ned_m, yaw_rad=c.yaw_sp)
+        if mc.sticks is None and c.mode == Px4Mode.POSCTL:
+            return sp
+        p = self.params
+        cfg = StickConfig(
+            deadzone=float(p.get("MPC_HOLD_DZ")),
+            xy_expo=float(p.get("MPC_XY_MAN_EXPO")),
+            z_expo=float(p.get("MPC_Z_MAN_EXPO")),
+            yaw_expo=float(p.get("MPC_YAW_EXPO")),
+            vel_manual_m_s=float(p.get("MPC_VEL_MANUAL")),
+            xy_vel_max_m_s=float(p.get("MPC_XY_VEL_MAX")),
+            z_vel_max_up_m_s=float(p.get("MPC_Z_VEL_MAX_UP")),
+            z_vel_max_dn_m_s=float(p.get("MPC_Z_VEL_MAX_DN")),
+            tilt_max_rad=_deg(p, "MPC_MAN_TILT_MAX"),
+            yaw_rate_max_rad_s=_deg(p, "MPC_MAN_Y_MAX"),
+            loss_timeout_s=float(p.get("COM_RC_LOSS_T")),
+        )
+        if mc.sticks is not None and not mc.lost_said and mc.fresh(self.time_us, cfg.loss_timeout_s) is None:
+            mc.lost_said = True
+            self.say(Severity.WARNING, "Manual control lost: sticks centred (hold)")
+        out = mc.setpoint(c.mode, state, sp, cfg, dt)
+        xy, z, yaw = mc.lock
+        px, py, pz = state.pos_ned_m
+        c.set_hold_target((xy[0] if xy else px, xy[1] if xy else py, z if z is not None else pz))
+        if yaw is not None:
+            c.yaw_sp = yaw
+        return out
 
     def _autotune_command(self, cmd: VehicleCommand) -> CommandOutcome:
         """MAV_CMD_DO_AUTOTUNE_ENABLE: p1 = 1 start the relay tuning in hold, 0 abort."""
@@ -776,6 +820,10 @@ class Autopilot:
         sp = cmd_out.setpoint
         if self.commander.mode == Px4Mode.OFFBOARD:
             sp = self._offboard_step(state, sp, dt)
+        elif self.commander.mode in MANUAL_MODES and self.commander.landed_state == LandedState.IN_AIR:
+            sp = self._manual_step(state, sp, dt)
+        else:
+            self._manual_mode = None
         self.last_sp = sp
         if self.spin is not None:
             if not all(math.isfinite(v) for v in sp.vel_ff_ned_m_s):  # an offboard acceleration-only axis

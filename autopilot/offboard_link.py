@@ -1,7 +1,8 @@
-"""The offboard service behind the MAVLink link: SET_POSITION_TARGET_LOCAL_NED (84) and
-SET_ATTITUDE_TARGET (82) decoded into :class:`autopilot.offboard.Offboard` calls on the core's
-simulated clock. A refused set point is dropped (counted by the module) and said in a WARNING
-STATUSTEXT at most once per simulated second, naming the problem; there is no ack in MAVLink."""
+"""The set point services behind the MAVLink link: SET_POSITION_TARGET_LOCAL_NED (84) and
+SET_ATTITUDE_TARGET (82) decoded into :class:`autopilot.offboard.Offboard` calls, MANUAL_CONTROL
+(69) into :class:`autopilot.manual_control.ManualControl`, on the core's simulated clock. A refused
+message is dropped (counted by the module) and said in a WARNING STATUSTEXT at most once per
+simulated second, naming the problem; there is no ack in MAVLink."""
 
 from __future__ import annotations
 
@@ -13,9 +14,11 @@ from autopilot.interfaces import Severity
 if TYPE_CHECKING:
     from autopilot.core import Autopilot
 
+MSG_MANUAL_CONTROL = 69
 MSG_SET_ATTITUDE_TARGET = 82
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
-OFFBOARD_MESSAGES = frozenset({MSG_SET_ATTITUDE_TARGET, MSG_SET_POSITION_TARGET_LOCAL_NED})
+OFFBOARD_MESSAGES = frozenset({MSG_SET_ATTITUDE_TARGET, MSG_SET_POSITION_TARGET_LOCAL_NED, MSG_MANUAL_CONTROL})
+JOYSTICK_RC_IN_MODES = (1, 2, 3)  # COM_RC_IN_MODE values that take a joystick
 WARN_INTERVAL_US = 1_000_000
 
 
@@ -24,6 +27,8 @@ def handle_offboard_message(core: Autopilot, m: Any) -> str:
     ob = core.offboard
     t = core.time_us
     mid = m.get_msgId()
+    if mid == MSG_MANUAL_CONTROL:
+        return _manual_control(core, m)
     if mid == MSG_SET_POSITION_TARGET_LOCAL_NED:
         st = core.state
         heading = yaw_of(st.quat_wxyz) if st is not None else 0.0
@@ -52,4 +57,21 @@ def handle_offboard_message(core: Autopilot, m: Any) -> str:
     if why and (ob.warned_us is None or t - ob.warned_us >= WARN_INTERVAL_US):
         ob.warned_us = t
         core.say(Severity.WARNING, f"Offboard set point refused: {why}")
+    return why
+
+
+def _manual_control(core: Autopilot, m: Any) -> str:
+    mc = core.manual
+    t = core.time_us
+    if int(m.target) not in (0, 1):
+        return "MANUAL_CONTROL for another system"
+    rc_mode = int(core.params.get("COM_RC_IN_MODE"))
+    if rc_mode not in JOYSTICK_RC_IN_MODES:
+        why = f"COM_RC_IN_MODE={rc_mode} takes no joystick (1-3 do)"
+        mc.refused += 1
+    else:
+        why = mc.message(t, int(m.x), int(m.y), int(m.z), int(m.r))
+    if why and (mc.warned_us is None or t - mc.warned_us >= WARN_INTERVAL_US):
+        mc.warned_us = t
+        core.say(Severity.WARNING, f"Manual control refused: {why}")
     return why
