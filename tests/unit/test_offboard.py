@@ -15,6 +15,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as M  # noqa: E402, N812
 
+from autopilot.control import euler_of  # noqa: E402
 from autopilot.control_types import FlightState, PositionSetpoint  # noqa: E402
 from autopilot.interfaces import AckResult  # noqa: E402
 from autopilot.offboard import (  # noqa: E402
@@ -266,3 +267,28 @@ def test_offboard_loss_triggers_the_failsafe(offboard_flight: dict[str, object])
     ob = offboard_flight["ob"]
     assert isinstance(ob, Offboarder)
     assert "Failsafe: offboard lost, POSCTL" in ob.texts()
+
+
+def test_attitude_and_body_rate_targets_are_flown() -> None:
+    pair = InProcessPair("eth", seed=5, log=True, prepare=False)
+    assert pair.arm_and_takeoff(5.0)
+    ob = Offboarder(pair)
+    ob.msg = pos_msg(0.0, 0.0, -5.0)
+    ob.fly(1.5)
+    assert ob.set_mode_offboard() == AckResult.ACCEPTED
+    v = pair.vehicle
+    hover = v.mass_kg * 9.80665 / (v.n_rotors * v.rotor_force_max_n)  # normalised hover thrust
+    roll = math.radians(5.0)
+    q = (math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0)  # 5 deg right, heading north
+    ob.msg = M.MAVLink_set_attitude_target_message(0, 1, 1, 7, q, 0, 0, 0, hover / math.cos(roll))
+    ob.fly(1.5)
+    r, p, _ = euler_of(pair.sim.state.quat_wxyz)
+    assert math.degrees(r) == pytest.approx(5.0, abs=1.0) and abs(math.degrees(p)) < 1.0  # tracked while sliding
+    assert pair.sim.state.vel_ned_m_s[1] > 0.5 and abs(pair.sim.state.vel_ned_m_s[2]) < 0.5  # sliding east
+    ob.msg = M.MAVLink_set_attitude_target_message(0, 1, 1, 128, (1, 0, 0, 0), 0.0, 0.0, 0.5, hover)
+    ob.fly(2.0)
+    w = pair.sim.state.omega_frd_rad_s
+    assert w[2] == pytest.approx(0.5, abs=0.05) and abs(w[0]) < 0.05 and abs(w[1]) < 0.05
+    ob.msg = pos_msg(0.0, 0.0, -5.0)  # back to a position target: flies back
+    ob.fly(10.0)
+    assert float(np.linalg.norm(ob.truth_xyz() - (0.0, 0.0, -5.0))) < 0.3

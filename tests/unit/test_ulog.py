@@ -228,3 +228,17 @@ def test_ftc_plot_refuses_a_bad_ulog_naming_the_problem(tmp_path: Path, capsys: 
     err = capsys.readouterr().err
     assert "not a readable ULog file" in err and "header" in err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_log_dir_reaches_the_autopilot(tmp_path: Path) -> None:
+    from autopilot.app import parse_args
+    from gcs_tools import cli
+    from gcs_tools.sitl import SitlConfig
+
+    args = cli.build_parser().parse_args(["sitl", "--log-dir", str(tmp_path)])
+    assert args.log_dir == str(tmp_path)
+    argv = SitlConfig(log_dir=args.log_dir).autopilot_argv()
+    assert argv[argv.index("--log-dir") + 1] == str(tmp_path)
+    assert parse_args(argv[3:]).log_dir == str(tmp_path)
+    assert parse_args([]).log_dir == "logs"  # PX4's default: ./logs/DATE/TIME.ulg
+    assert "--log-dir" not in SitlConfig().autopilot_argv()
