@@ -200,6 +200,7 @@ class Autopilot:
         self.offboard = Offboard()  # the offboard set point stream (autopilot/offboard.py)
         self.manual = ManualControl()  # MANUAL_CONTROL sticks (autopilot/manual_control.py)
         self._manual_mode: Px4Mode | None = None
+        self._offboard_failsafe = False  # the failsafe flag was set by an offboard loss
         self.tuner: AutotuneSession | None = None
         self.tuner_cfg: AutotuneConfig | None = None
         self.tune_pass = 1
@@ -409,6 +410,10 @@ class Autopilot:
             return CommandOutcome(AckResult.TEMPORARILY_REJECTED, "no offboard set point stream")
         self.offboard.on_enter(self.state)
         c.enter(Px4Mode.OFFBOARD)
+        if self._offboard_failsafe:  # the stream is back and the vehicle back in OFFBOARD
+            self._offboard_failsafe = False
+            self.failsafe = False
+            self.say(Severity.INFO, "Offboard regained")
         return CommandOutcome(AckResult.ACCEPTED)
 
     def _offboard_step(self, state: FlightState, sp: PositionSetpoint, dt: float) -> PositionSetpoint:
@@ -419,6 +424,7 @@ class Autopilot:
             act = int(self.params.get("COM_OBL_RC_ACT"))
             mode = OBL_ACTIONS.get(act, Px4Mode.POSCTL)
             self.failsafe = True
+            self._offboard_failsafe = True
             c.request_mode(mode, f"Failsafe: offboard lost, {mode.label}")
             return c.update(state, 0.0).setpoint
         return self.offboard.position_setpoint(state, sp, dt)

@@ -223,6 +223,10 @@ def offboard_flight() -> dict[str, object]:
     last = pair.ap.offboard.last_rx_us
     assert last is not None
     out["loss"] = ((pair.ap.time_us - last) * 1e-6, pair.ap.commander.mode, pair.ap.failsafe)
+    ob.msg = pos_msg(0.0, 0.0, -5.0)  # the stream comes back: OFFBOARD again, the failsafe cleared
+    ob.fly(1.5)
+    out["regained"] = (ob.set_mode_offboard(), pair.ap.commander.mode, pair.ap.failsafe)
+    ob.fly(0.1)
     return out
 
 
@@ -267,6 +271,8 @@ def test_offboard_loss_triggers_the_failsafe(offboard_flight: dict[str, object])
     ob = offboard_flight["ob"]
     assert isinstance(ob, Offboarder)
     assert "Failsafe: offboard lost, POSCTL" in ob.texts()
+    assert offboard_flight["regained"] == (AckResult.ACCEPTED, Px4Mode.OFFBOARD, False)
+    assert "Offboard regained" in ob.texts()
 
 
 def test_attitude_and_body_rate_targets_are_flown() -> None:
