@@ -21,7 +21,13 @@ import numpy as np
 from autopilot.allocation import Allocator
 from autopilot.attitude_fd import AttitudeFailureDetector, AttitudeFdConfig
 from autopilot.autotune import AutotuneConfig, AutotuneSession, Gains, TuneMeasurement, can_start
-from autopilot.commander import Commander, CommanderSettings, Demand, PrearmStatus
+from autopilot.commander import (
+    MAV_CMD_DO_SET_MODE,
+    Commander,
+    CommanderSettings,
+    Demand,
+    PrearmStatus,
+)
 from autopilot.control import (
     AttitudeController,
     AttitudeGains,
@@ -68,6 +74,8 @@ from autopilot.interfaces import (
     VehicleCommand,
     VehicleSnapshot,
 )
+from autopilot.manual_control import MANUAL_MODES, ManualControl, StickConfig
+from autopilot.offboard import OBL_ACTIONS, Offboard, attitude_wrench
 from autopilot.params import ParamStore
 from autopilot.sensor_fdi import (
     SENSOR_FDI_PARAMS,
@@ -110,6 +118,11 @@ TUNE_PASSES = 2  # relay cascade passes (the second starts from the first's gain
 HOME_FIXES = 20  # GPS fixes averaged for the home position (1 s at 20 Hz)
 ESC_STALE_US = 500_000  # ESC telemetry older than this is not reported
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+
+def _is_mode(p: tuple[float, ...], mode: Px4Mode) -> bool:
+    """DO_SET_MODE's params ask for the PX4 ``mode`` (custom mode, its main mode; no sub mode)."""
+    return math.isfinite(p[0]) and int(p[0]) & 1 == 1 and math.isfinite(p[1]) and int(p[1]) == mode.main_mode
 
 
 @dataclass(frozen=True)
@@ -184,6 +197,10 @@ class Autopilot:
         self.spin: SpinController | PiSpinController | None = None
         # failure controllers built ahead (:meth:`prepare_spin`), by lost rotors
         self._spin_ready: dict[tuple[int, ...], _ReadySpin] = {}
+        self.offboard = Offboard()  # the offboard set point stream (autopilot/offboard.py)
+        self.manual = ManualControl()  # MANUAL_CONTROL sticks (autopilot/manual_control.py)
+        self._manual_mode: Px4Mode | None = None
+        self._offboard_failsafe = False  # the failsafe flag was set by an offboard loss
         self.tuner: AutotuneSession | None = None
         self.tuner_cfg: AutotuneConfig | None = None
         self.tune_pass = 1
@@ -363,9 +380,92 @@ class Autopilot:
             return CommandOutcome(AckResult.IN_PROGRESS, pending=True)
         if cmd.command == MAV_CMD_DO_AUTOTUNE_ENABLE:
             return self._autotune_command(cmd)
+        if cmd.command == MAV_CMD_DO_SET_MODE and _is_mode(cmd.params, Px4Mode.OFFBOARD):
+            return self._offboard_mode()
+        if cmd.command == MAV_CMD_DO_SET_MODE and _is_mode(cmd.params, Px4Mode.ALTCTL):
+            # ALTCTL (autopilot/manual_control.py): the altitude locks where it is entered
+            if self.commander.mode != Px4Mode.ALTCTL:
+                self.commander.enter(Px4Mode.ALTCTL)
+                if self.state is not None:
+                    self.commander.set_hold_target(self.state.pos_ned_m)
+            return CommandOutcome(AckResult.ACCEPTED)
         out = self.commander.handle_command(cmd, self.prearm())
         if cmd.command == 400 and out.result == AckResult.ACCEPTED and self.commander.armed:
             self._reset_controllers()
+        return out
+
+    def _offboard_mode(self) -> CommandOutcome:
+        """DO_SET_MODE OFFBOARD: entered only in the air and after set points have come at
+        more than 2 Hz for 1 s (PX4); else TEMPORARILY_REJECTED, said."""
+        c = self.commander
+        if c.mode == Px4Mode.OFFBOARD:
+            return CommandOutcome(AckResult.ACCEPTED)
+        if not (c.armed and c.in_air):
+            self.say(Severity.CRITICAL, "Switching to Offboard is currently not available: take off first")
+            return CommandOutcome(AckResult.TEMPORARILY_REJECTED, "offboard needs a vehicle in the air")
+        if not self.offboard.stream_ok(self.time_us):
+            self.say(
+                Severity.CRITICAL, "Switching to Offboard is currently not available: no set point stream (> 2 Hz, 1 s)"
+            )
+            return CommandOutcome(AckResult.TEMPORARILY_REJECTED, "no offboard set point stream")
+        self.offboard.on_enter(self.state)
+        c.enter(Px4Mode.OFFBOARD)
+        if self._offboard_failsafe:  # the stream is back and the vehicle back in OFFBOARD
+            self._offboard_failsafe = False
+            self.failsafe = False
+            self.say(Severity.INFO, "Offboard regained")
+        return CommandOutcome(AckResult.ACCEPTED)
+
+    def _offboard_step(self, state: FlightState, sp: PositionSetpoint, dt: float) -> PositionSetpoint:
+        """In OFFBOARD: the failsafe on a lost stream (``COM_OF_LOSS_T``, ``COM_OBL_RC_ACT``),
+        else the set point to fly (an attitude target is flown by :meth:`on_frame`)."""
+        c = self.commander
+        if self.offboard.lost(self.time_us, float(self.params.get("COM_OF_LOSS_T"))):
+            act = int(self.params.get("COM_OBL_RC_ACT"))
+            mode = OBL_ACTIONS.get(act, Px4Mode.POSCTL)
+            self.failsafe = True
+            self._offboard_failsafe = True
+            c.request_mode(mode, f"Failsafe: offboard lost, {mode.label}")
+            return c.update(state, 0.0).setpoint
+        return self.offboard.position_setpoint(state, sp, dt)
+
+    def _manual_step(self, state: FlightState, sp: PositionSetpoint, dt: float) -> PositionSetpoint:
+        """POSCTL / ALTCTL in the air: the sticks' set point (POSCTL without a joystick ever
+        heard: the commander's hold, as before). The locks are handed back to the commander, so
+        that its hold continues from them."""
+        c = self.commander
+        mc = self.manual
+        if self._manual_mode != c.mode:
+            mc.reset()
+            self._manual_mode = c.mode
+            if c.mode == Px4Mode.ALTCTL:  # (also entered by a failsafe) the altitude locks here
+                c.set_hold_target(state.pos_ned_m)
+                sp = PositionSetpoint(state.pos_ned_m, yaw_rad=c.yaw_sp)
+        if mc.sticks is None and c.mode == Px4Mode.POSCTL:
+            return sp
+        p = self.params
+        cfg = StickConfig(
+            deadzone=float(p.get("MPC_HOLD_DZ")),
+            xy_expo=float(p.get("MPC_XY_MAN_EXPO")),
+            z_expo=float(p.get("MPC_Z_MAN_EXPO")),
+            yaw_expo=float(p.get("MPC_YAW_EXPO")),
+            vel_manual_m_s=float(p.get("MPC_VEL_MANUAL")),
+            xy_vel_max_m_s=float(p.get("MPC_XY_VEL_MAX")),
+            z_vel_max_up_m_s=float(p.get("MPC_Z_VEL_MAX_UP")),
+            z_vel_max_dn_m_s=float(p.get("MPC_Z_VEL_MAX_DN")),
+            tilt_max_rad=_deg(p, "MPC_MAN_TILT_MAX"),
+            yaw_rate_max_rad_s=_deg(p, "MPC_MAN_Y_MAX"),
+            loss_timeout_s=float(p.get("COM_RC_LOSS_T")),
+        )
+        if mc.sticks is not None and not mc.lost_said and mc.fresh(self.time_us, cfg.loss_timeout_s) is None:
+            mc.lost_said = True
+            self.say(Severity.WARNING, "Manual control lost: sticks centred (hold)")
+        out = mc.setpoint(c.mode, state, sp, cfg, dt)
+        xy, z, yaw = mc.lock
+        px, py, pz = state.pos_ned_m
+        c.set_hold_target((xy[0] if xy else px, xy[1] if xy else py, z if z is not None else pz))
+        if yaw is not None:
+            c.yaw_sp = yaw
         return out
 
     def _autotune_command(self, cmd: VehicleCommand) -> CommandOutcome:
@@ -724,8 +824,17 @@ class Autopilot:
             return ActuatorCommand(t, self.controls, True)
 
         sp = cmd_out.setpoint
+        if self.commander.mode == Px4Mode.OFFBOARD:
+            sp = self._offboard_step(state, sp, dt)
+        elif self.commander.mode in MANUAL_MODES and self.commander.landed_state == LandedState.IN_AIR:
+            sp = self._manual_step(state, sp, dt)
+        else:
+            self._manual_mode = None
         self.last_sp = sp
         if self.spin is not None:
+            if not all(math.isfinite(v) for v in sp.vel_ff_ned_m_s):  # an offboard acceleration-only axis
+                fx, fy, fz = (v if math.isfinite(v) else 0.0 for v in sp.vel_ff_ned_m_s)
+                sp = replace(sp, vel_ff_ned_m_s=(fx, fy, fz))
             out = self.spin.update(state, sp, dt)
             self.speed_cmd = out.speed_cmd_rad_s
             w_max = self.model.rotor_speed_max_rad_s
@@ -741,9 +850,16 @@ class Autopilot:
             self.extra["AXIS_ERR_DEG"] = out.axis_error_deg
             self._detect(imu)
             return ActuatorCommand(t, self.controls, True)
-        self.att_sp = self.pos_ctrl.update(state, sp, dt)
-        override = self._autotune_step(state) if self.tuner is not None else None
-        self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
+        att_tgt = self.offboard.attitude if self.commander.mode == Px4Mode.OFFBOARD else None
+        if att_tgt is not None:  # offboard attitude or body rates, plus thrust
+            thrust_max = self.model.n_rotors * self.model.rotor_force_max_n
+            self.att_sp, self.wrench, self.rate_sp = attitude_wrench(
+                att_tgt, state, self.att_ctrl, self.rate_ctrl, thrust_max, dt
+            )
+        else:
+            self.att_sp = self.pos_ctrl.update(state, sp, dt)
+            override = self._autotune_step(state) if self.tuner is not None else None
+            self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
         eff = self.effectiveness if self.controller == "ftc_partial" else None
         res = self.allocator.allocate(self.wrench, eff)
         if res.yaw_sacrificed and self.controller == "ftc_partial" and "yaw_given_up" not in self.extra:
@@ -970,6 +1086,9 @@ class Autopilot:
             return
         if self.spin is not None and tuple(getattr(self.spin, "failed", ())) == failed:
             return  # already flying these losses (two rotors declared in one frame: one switch)
+        # flown as a complete loss (also one first estimated partial, below FTC_SPIN_LAM): the
+        # vehicle is in an emergency (HEARTBEAT system_status), as after a declared complete loss
+        self.emergency = True
         names = "+".join(str(i + 1) for i in failed)
         if int(self.params.get("FTC_STRATEGY")) == 1:
             self.spin = PiSpinController(self.model, failed, PiSpinConfig())

@@ -18,6 +18,8 @@ from autopilot.core import Autopilot
 from autopilot.interfaces import AckResult, BatteryState, CommandOutcome, StatusText, VehicleCommand
 from autopilot.params import ParamStore
 from autopilot.plan_cache import shared_store
+from autopilot.ulog import Sink
+from autopilot.ulog_logger import FlightLogger
 from autopilot.warmup import warm_up
 from ftc_common.blas import one_blas_thread
 from ftc_common.gc_pacing import GcPacer
@@ -63,6 +65,7 @@ class InProcessPair:
         log: bool = True,
         prepare: bool = True,
         pace_gc: bool = False,
+        ulog: Callable[[], Sink | None] | None = None,
     ) -> None:
         one_blas_thread()  # as the processes run (process-wide)
         v = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
@@ -91,6 +94,9 @@ class InProcessPair:
             # them (the automatic collector stays off until close(); process-wide)
             self.gc_pacer.start()
         self.log = FlightLog() if log else None
+        # ``ulog``: where the autopilot's ULog of each arming goes, as in the process
+        self.ulog = FlightLogger(self.params, (model or v).n_rotors, ulog) if ulog is not None else None
+        self.ulog_s = 0.0  # CPU time spent in the logger [s] (time.thread_time)
 
     @property
     def t_s(self) -> float:
@@ -124,12 +130,24 @@ class InProcessPair:
             lg.torque_sp.append(self.ap.wrench.torque_n_m)
             lg.thrust_sp.append(self.ap.wrench.thrust_n)
             lg.controller.append(self.ap.controller)
-            lg.texts.extend(self.ap.drain_texts())
+        if self.log is not None or self.ulog is not None:
+            texts = self.ap.drain_texts()
+            if self.log is not None:
+                self.log.texts.extend(texts)
+            if self.ulog is not None:
+                t0 = time.thread_time()
+                for text in texts:
+                    self.ulog.text(text)
+                self.ulog.on_frame(self.ap, fr.imu)
+                self.ulog_s += time.thread_time() - t0
         self.sim.advance(cmd)
         self.gc_pacer.idle()
 
     def close(self) -> None:
-        """Turn the automatic garbage collector back on if ``pace_gc`` turned it off."""
+        """Close the ULog (if any); turn the automatic garbage collector back on if ``pace_gc``
+        turned it off."""
+        if self.ulog is not None:
+            self.ulog.close()
         self.gc_pacer.stop()
 
     def run_for(self, seconds: float) -> None:
