@@ -14,6 +14,15 @@ here, every other command via the :class:`CommandHandler`), PARAM protocol v1 wi
 INT32 encoding, the (empty) mission protocol, TIMESYNC, multi-chunk STATUSTEXT and GCS
 heartbeat-loss detection. Messages the link does not handle go to ``forward`` if given.
 
+Nothing is applied twice on a lossy, duplicating, reordering link: a retried command (same
+parameters, or COMMAND_LONG confirmation > 0) within ``dedup_window_s`` is answered from the
+retry cache; a command or PARAM_SET that its sender sent *before* the one last applied for that
+command / parameter (an older MAVLink sequence number from the same client, system and
+component, within ``dedup_window_s``), or a second copy of the same datagram, is answered
+(COMMAND_ACK from the cache, PARAM_VALUE with the current value) and not applied (``rx_stale``):
+otherwise an overtaken retry of an earlier PARAM_SET would undo the newer value. Not PX4
+behaviour (PX4 applies every PARAM_SET); MAVLink's parameter protocol has no other way to tell.
+
 Bounded clients (PX4 keeps a fixed set of MAVLink instances, each with one partner; here one
 instance serves a bounded set). At most ``MAV_CLIENTS_MAX`` destinations per link, the
 configured remote included. A destination is *trusted* when it is the configured remote or a
@@ -128,6 +137,9 @@ class LinkStats:
     truncated frames (``rx_truncated`` is the truncated subset), ``rx_unknown`` frames with an
     unknown message id, ``rx_wrong_target`` messages addressed to another system/component,
     ``rx_duplicate`` retried commands answered from the cache without reaching the handler,
+    ``rx_stale`` PARAM_SETs and commands not applied because they were sent before the one last
+    applied (an older MAVLink sequence number from the same source, within the dedup window: a
+    retry or a duplicate overtaken on a reordering link) or are a duplicate datagram of it,
     ``rx_shed`` datagrams from untrusted sources dropped unparsed (processing budget spent),
     ``clients_evicted`` unverified clients dropped for a newcomer, ``clients_refused``
     newcomers not served (table full of trusted destinations), ``tx_unverified_dropped``
@@ -144,6 +156,7 @@ class LinkStats:
     rx_unknown: int = 0
     rx_wrong_target: int = 0
     rx_duplicate: int = 0
+    rx_stale: int = 0
     rx_poll_limited: int = 0
     tx: int = 0
     tx_errors: int = 0
@@ -186,6 +199,14 @@ class _CmdRecord:
     wall_s: float
     result: AckResult
     pending: bool
+    seq: int = 0  # MAVLink sequence number of the datagram that ran the command
+    applied_wall_s: float = 0.0  # when it ran (wall s)
+
+
+def _seq_behind(seq: int, newest: int) -> bool:
+    """True when MAVLink sequence number ``seq`` was sent before ``newest`` by the same sender
+    (modulo 256, within half the ring)."""
+    return 0 < (newest - seq) % 256 < 128
 
 
 @dataclass
@@ -301,6 +322,8 @@ class GcsLink:
         self._next_any_us = 0  # earliest simulated time at which some stream is due
         self._ctx = streams.StreamContext(hil_flag=hil_flag)
         self._recent: dict[tuple[Address, int, int, int], _CmdRecord] = {}
+        # last applied PARAM_SET per (client, sysid, compid, name): (MAVLink seq, wall s)
+        self._param_sets: dict[tuple[Address, int, int, str], tuple[int, float]] = {}
         self._pending: list[_Pending] = []
         self._statustext_id = 0
         self._gcs_hb_wall_s: float | None = None
@@ -731,6 +754,12 @@ class GcsLink:
         key = (peer.addr, src[0], src[1], cmd)
         pkey = _params_key(params)
         rec = self._recent.get(key)
+        seq = int(m.get_seq())
+        if rec is not None and self._wall_s - rec.applied_wall_s <= self.dedup_window_s and _seq_behind(seq, rec.seq):
+            # sent before the one that ran (a retry overtaken on a reordering link): never re-run it
+            self._counts["rx_stale"] += 1
+            self._send_ack(peer, cmd, AckResult.IN_PROGRESS if rec.pending else rec.result, src)
+            return
         if (
             rec is not None
             and (rec.pending or rec.result == AckResult.ACCEPTED)  # a refusal did nothing: re-run
@@ -752,7 +781,7 @@ class GcsLink:
             log.exception("%s link: command handler failed on %d", self.name, cmd)
             outcome = CommandOutcome(AckResult.FAILED, "internal error")
         self._recent.pop(key, None)
-        self._recent[key] = _CmdRecord(pkey, self._wall_s, outcome.result, outcome.pending)
+        self._recent[key] = _CmdRecord(pkey, self._wall_s, outcome.result, outcome.pending, seq, self._wall_s)
         while len(self._recent) > MAX_RECENT_COMMANDS:  # oldest first (insertion order)
             del self._recent[next(iter(self._recent))]
         if outcome.pending:
@@ -861,6 +890,23 @@ class GcsLink:
             return
         pdef = self.params.definition(name)
         index = self.params.index_of(name)
+        skey = (peer.addr, m.get_srcSystem(), m.get_srcComponent(), name)
+        seq = int(m.get_seq())
+        last = self._param_sets.get(skey)
+        if (
+            last is not None
+            and self._wall_s - last[1] <= self.dedup_window_s
+            and (seq == last[0] or _seq_behind(seq, last[0]))
+        ):
+            # the same datagram again, or a set sent before the one applied last (a retry overtaken
+            # on a reordering link): applying it would undo the newer value. Answer the current one.
+            self._counts["rx_stale"] += 1
+            self._send(self._param_value_msg(index), peer)
+            return
+        self._param_sets.pop(skey, None)
+        self._param_sets[skey] = (seq, self._wall_s)
+        while len(self._param_sets) > MAX_RECENT_COMMANDS:  # oldest first (insertion order)
+            del self._param_sets[next(iter(self._param_sets))]
         wire_type = int(m.param_type)
         if wire_type != int(pdef.type):
             reason = f"{name}: type mismatch (got {wire_type}, is {int(pdef.type)})"
@@ -1032,6 +1078,8 @@ class GcsLink:
         stale = [k for k, r in self._recent.items() if wall_s - r.wall_s > 10 * self.dedup_window_s and not r.pending]
         for k in stale:
             del self._recent[k]
+        for sk in [k for k, (_, t) in self._param_sets.items() if wall_s - t > 10 * self.dedup_window_s]:
+            del self._param_sets[sk]
         for p in [p for p in self._pending if wall_s - p.wall_s > self.pending_timeout_s]:
             self._pending.remove(p)
             rec = self._recent.get(p.key)

@@ -1,9 +1,17 @@
 """A small MAVLink ground-station client (pymavlink) shared by the ``ftc`` subcommands.
 
 It behaves like QGroundControl on the link: sysid 255, compid 190, a GCS HEARTBEAT at 1 Hz while
-connected (sent from the receive loop, so a single thread owns the socket), COMMAND_LONG /
-COMMAND_INT with retries every 0.5 s until the COMMAND_ACK, PARAM protocol v1 with PX4's bytewise
-INT32 encoding. Time here is wall-clock seconds (``time.monotonic``): this is the edge of the
+connected (sent from the receive loop, so a single thread owns the socket), PARAM protocol v1 with
+PX4's bytewise INT32 encoding, and QGroundControl's retries: a COMMAND_LONG / COMMAND_INT goes
+out at most :data:`COMMAND_SENDS` times, :data:`COMMAND_ACK_TIMEOUT_S` apart, until its COMMAND_ACK
+(QGC's ``Vehicle::_mavCommandMaxRetryCount`` 3 and ``_mavCommandAckTimeoutMSecs`` 3000; each
+resend of a COMMAND_LONG increments ``confirmation``, so the vehicle knows it for a retry; after
+IN_PROGRESS no resend); a PARAM_SET or PARAM_REQUEST_READ at most :data:`PARAM_SENDS` times,
+:data:`PARAM_ACK_TIMEOUT_S` apart (QGC's ``ParameterManager::kParamSetRetryCount`` 2 retries and
+``kWaitForParamValueAckMs`` 1000). A PARAM_SET is answered by the PARAM_VALUE carrying the value
+set; a different value (a late answer to an earlier set on a reordering link, or a refusal) ends
+the set only when it also answers a later send, or the sends are spent.
+Time here is wall-clock seconds (``time.monotonic``): this is the edge of the
 system, nothing in it is simulated.
 """
 
@@ -45,6 +53,11 @@ RESULT_NAMES: dict[int, str] = {
 }
 
 Message = Any  # a pymavlink MAVLink_message (untyped library)
+
+COMMAND_SENDS = 3  # QGC Vehicle::_mavCommandMaxRetryCount: transmissions of one command
+COMMAND_ACK_TIMEOUT_S = 3.0  # QGC Vehicle::_mavCommandAckTimeoutMSecs
+PARAM_SENDS = 3  # QGC ParameterManager: 1 + kParamSetRetryCount (2), 1 + kParamRequestReadRetryCount (2)
+PARAM_ACK_TIMEOUT_S = 1.0  # QGC ParameterManager::kWaitForParamValueAckMs
 
 
 def result_name(result: int | None) -> str:
@@ -296,8 +309,8 @@ class VehicleClient:
         command: int,
         params: tuple[float, float, float, float, float, float, float],
         *,
-        retries: int = 3,
-        retry_period_s: float = 0.5,
+        retries: int = COMMAND_SENDS - 1,
+        retry_period_s: float = COMMAND_ACK_TIMEOUT_S,
         in_progress_timeout_s: float = 10.0,
         on_progress: Callable[[Message], None] | None = None,
     ) -> CommandResult:
@@ -317,8 +330,8 @@ class VehicleClient:
         y: int,
         z: float,
         *,
-        retries: int = 3,
-        retry_period_s: float = 0.5,
+        retries: int = COMMAND_SENDS - 1,
+        retry_period_s: float = COMMAND_ACK_TIMEOUT_S,
         in_progress_timeout_s: float = 10.0,
     ) -> CommandResult:
         """Send COMMAND_INT (x, y degE7; z metres per ``frame``) with retries until the ack."""
@@ -338,7 +351,9 @@ class VehicleClient:
             count=int(msg.param_count),
         )
 
-    def param_get(self, name: str, *, retries: int = 3, retry_period_s: float = 0.5) -> ParamValue | None:
+    def param_get(
+        self, name: str, *, retries: int = PARAM_SENDS - 1, retry_period_s: float = PARAM_ACK_TIMEOUT_S
+    ) -> ParamValue | None:
         """PARAM_REQUEST_READ by name; None when the vehicle does not answer (unknown name)."""
         for _ in range(retries + 1):
             self.mav.param_request_read_send(self.target_system, self.target_component, name.encode("ascii"), -1)
@@ -348,16 +363,36 @@ class VehicleClient:
         return None
 
     def param_set(
-        self, name: str, value: float, param_type: int, *, retries: int = 3, retry_period_s: float = 0.5
+        self,
+        name: str,
+        value: float,
+        param_type: int,
+        *,
+        retries: int = PARAM_SENDS - 1,
+        retry_period_s: float = PARAM_ACK_TIMEOUT_S,
     ) -> ParamValue | None:
-        """PARAM_SET; returns the PARAM_VALUE the vehicle answered (its current value)."""
+        """PARAM_SET; returns the PARAM_VALUE the vehicle answered (its current value): the one
+        with the value set, else (refused, or the sends spent) the last other value heard, when
+        it answered two sends; None when nothing answered."""
         raw = encode_param_value(value, param_type)
-        for _ in range(retries + 1):
+        want = struct.pack("<f", raw)
+        other: ParamValue | None = None
+        other_attempt = -1
+        for attempt in range(retries + 1):
             self.mav.param_set_send(self.target_system, self.target_component, name.encode("ascii"), raw, param_type)
-            msg = self.wait_for("PARAM_VALUE", retry_period_s, lambda m: param_id_str(m.param_id) == name)
-            if msg is not None:
-                return self._param_from_msg(msg)
-        return None
+            deadline = time.monotonic() + retry_period_s
+            while (remaining := deadline - time.monotonic()) > 0:
+                msg = self.wait_for("PARAM_VALUE", remaining, lambda m: param_id_str(m.param_id) == name)
+                if msg is None:
+                    break
+                got = self._param_from_msg(msg)
+                if struct.pack("<f", float(msg.param_value)) == want:
+                    return got
+                if other is not None and other_attempt < attempt and other.value == got.value:
+                    return got  # the same other value answered two sends: the vehicle's value
+                if other is None or other.value != got.value:
+                    other, other_attempt = got, attempt
+        return other
 
     def param_list(self, timeout_s: float = 5.0, idle_s: float = 0.5) -> list[ParamValue]:
         """All parameters (PARAM_REQUEST_LIST, then missing indices read one by one)."""

@@ -159,9 +159,10 @@ class Gcs:
             self._hb_wall = now
 
     def pump(self, timeout_s: float = 0.1) -> Any:
-        """Receive one message (or None) and keep the bookkeeping."""
+        """Receive one message (or None; ``timeout_s`` 0: one already received) and keep the bookkeeping."""
         self.heartbeat()
-        m = self.conn.recv_match(blocking=timeout_s > 0.0, timeout=timeout_s)
+        # pymavlink's recv_match gives up before reading when its timeout is 0: no timeout then
+        m = self.conn.recv_match(blocking=timeout_s > 0.0, timeout=timeout_s if timeout_s > 0.0 else None)
         if m is None:
             return None
         t = m.get_type()
@@ -177,7 +178,7 @@ class Gcs:
             self.sim_time_s = self.rx_time_s
         return m
 
-    def _drain(self) -> None:
+    def drain(self) -> None:
         """Handle every message already received, without waiting."""
         while self.pump(0.0) is not None:
             pass
@@ -199,7 +200,7 @@ class Gcs:
             self.heartbeat()
             r, _, _ = select.select(fds, [], [], 0.05)
             if self.conn.port.fileno() in r:
-                self._drain()
+                self.drain()
             if clock.fileno() in r:
                 held = clock.held_at()
             if time.monotonic() > next_grant:  # a lost datagram: ask again (the request is idempotent)
@@ -254,12 +255,16 @@ class Gcs:
             self.clock = None
 
     def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int:
+        """COMMAND_LONG, resent every 0.5 s (``confirmation`` 0, 1, 2, ...: the vehicle knows a
+        resend for a retry) until its COMMAND_ACK; the final result (not IN_PROGRESS)."""
         p = list(params) + [0.0] * (7 - len(params))
         end = time.monotonic() + timeout_s
         next_send = 0.0
+        sends = 0
         while time.monotonic() < end:
             if time.monotonic() >= next_send:
-                self.conn.mav.command_long_send(1, 1, command, 0, *p)
+                self.conn.mav.command_long_send(1, 1, command, min(sends, 255), *p)
+                sends += 1
                 next_send = time.monotonic() + 0.5
             m = self.pump(0.05)
             if m is not None and m.get_type() == "COMMAND_ACK" and m.command == command and m.result != 5:
@@ -281,6 +286,10 @@ class Gcs:
         raise AssertionError(f"no COMMAND_ACK for {command}")
 
     def set_param(self, name: str, value: float, int32: bool = False) -> float:
+        """PARAM_SET, resent every 0.5 s until the vehicle answers; the value it reports. The
+        answer is the PARAM_VALUE carrying the value set, or another value (refused) heard in
+        answer to two different sends: a single other value may be a late answer to an earlier
+        set (a reordering link)."""
         import struct
 
         if int32:
@@ -288,17 +297,30 @@ class Gcs:
             ptype = mavutil.mavlink.MAV_PARAM_TYPE_INT32
         else:
             raw, ptype = float(value), mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        want = struct.pack("<f", raw)
         end = time.monotonic() + 5.0
         next_send = 0.0
+        sends = 0
+        other: tuple[float, int] | None = None  # (value, sends made when it was heard)
         while time.monotonic() < end:
             if time.monotonic() >= next_send:
                 self.conn.mav.param_set_send(1, 1, name.encode(), raw, ptype)
+                sends += 1
                 next_send = time.monotonic() + 0.5
             m = self.pump(0.05)
             if m is not None and m.get_type() == "PARAM_VALUE" and m.param_id == name:
                 if m.param_type == mavutil.mavlink.MAV_PARAM_TYPE_INT32:
-                    return float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
-                return float(m.param_value)
+                    got = float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
+                else:
+                    got = float(m.param_value)
+                if struct.pack("<f", m.param_value) == want:
+                    return got
+                if other is not None and other[0] == got and other[1] < sends:
+                    return got
+                if other is None or other[0] != got:
+                    other = (got, sends)
+        if other is not None:
+            return other[0]
         raise AssertionError(f"no PARAM_VALUE for {name}")
 
     def request_truth(self, rate_hz: float = 50.0) -> None:

@@ -7,6 +7,7 @@ GCS on the GCS port watches the flight."""
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 from pathlib import Path
@@ -81,32 +82,44 @@ class LossyProxy:
         self.gcs_side.close()
 
 
-@pytest.mark.skip(
-    reason="flaky, not yet diagnosed (issue 17 stays open): in 1 of 3 fresh CI runs the takeoff over the lossy "
-    "proxy never completed (timed out after 210 s simulated)"
-)
 def test_commands_and_parameters_complete_over_a_lossy_link_and_act_once(tmp_path: Path) -> None:
-    with sitl_pair(tmp_path, seed=12, truth_rate_hz=50.0) as pair:
+    """The lossy client works on the wall clock (its retries every 0.5 s), the vehicle on the
+    simulated one: the pair is clocked and the clean GCS holds the clock while the lossy client
+    sets parameters, arms and takes off, so no simulated time passes however many retries the
+    losses take (free-running at ``--speed 0``, 1 s of retries was 2-10 s simulated, and an arm
+    whose takeoff came late was disarmed by COM_DISARM_PRFLT: a takeoff then accepted while
+    disarmed never flew)."""
+    with sitl_pair(tmp_path, seed=12, truth_rate_hz=50.0, clocked=True) as pair:
+        gcs = pair.gcs
         gcs_port = free_udp_port()
         lossy = Gcs(gcs_port)
         proxy = LossyProxy(pair.api_port, gcs_port, seed=5)
+
+        def lossy_heard() -> bool:
+            lossy.drain()
+            return "HEARTBEAT" in lossy.last
+
         try:
-            lossy.wait(lambda: "HEARTBEAT" in lossy.last, 30.0, "HEARTBEAT through the proxy")
-            for value in (4.0, 6.5, 4.0):
+            gcs.wait(lossy_heard, 60.0, "HEARTBEAT through the proxy")
+            gcs.wait(gcs.prearm_ok, 60.0, "pre-arm checks")
+            held_at = gcs.sim_time_s  # the clock stays held here until the takeoff is acked
+            for value in (4.0, 6.5, 4.0):  # each answered with its own value, none undone by a late retry
                 assert lossy.set_param("MIS_TAKEOFF_ALT", value) == value
-            lossy.wait(lossy.prearm_ok, 60.0, "pre-arm checks")
             assert lossy.command(400, 1.0, timeout_s=15.0) == 0
             assert lossy.command(22, NAN, NAN, NAN, NAN, NAN, NAN, NAN, timeout_s=15.0) == 0
+            assert gcs.sim_time_s == held_at
             # the clean GCS sees one climb to 4 m, not a second takeoff from a retry
-            gcs = pair.gcs
             gcs.wait(lambda: gcs.mode() == "LOITER" and gcs.landed_state() == 2, 90.0, "takeoff complete")
             gcs.wait_sim(2.0)
             alt = -gcs.truth.pos[-1][2]
             assert abs(alt - 4.0) < 0.3, alt
+            assert pair.params_path is not None
+            assert json.loads(pair.params_path.read_text())["MIS_TAKEOFF_ALT"] == 4.0
             takeoffs = [t for _, _, t in gcs.texts if "akeoff" in t]
             print(f"proxy {proxy.counts}; takeoff texts {takeoffs}")
             assert takeoffs.count("Takeoff complete") == 1
             assert proxy.counts["dropped"] > 0 and proxy.counts["duplicated"] > 0 and proxy.counts["reordered"] > 0
         finally:
+            gcs.release_clock()
             proxy.close()
             lossy.close()

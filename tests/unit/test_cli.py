@@ -369,7 +369,7 @@ def test_cmd_that_the_vehicle_never_acks_says_no_answer_after_retries(
     rc, out = run(capsys, "cmd", "land", "--connect", connect)
     assert rc != 0
     assert "land: no answer" in out
-    assert [c for c, _ in v.commands].count(21) == 4  # first send + 3 retries
+    assert [c for c, _ in v.commands].count(21) == 3  # QGC: 3 transmissions in all (_mavCommandMaxRetryCount)
 
 
 # ------------------------------------------------------------------ against the scripted vehicle

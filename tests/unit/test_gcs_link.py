@@ -741,3 +741,57 @@ def test_no_esc_status_without_esc_telemetry(rig: Rig) -> None:
         rig.step(1, snap_fn=snap)
         got += c.recv_all()
     assert of_type(got, "ESC_INFO") and not of_type(got, "ESC_STATUS")
+
+
+# ---------------------------------------------------------------- a reordering, duplicating link
+
+
+def _packed(c: Client, msg: MAVLink_message) -> bytes:
+    """Encode ``msg`` with the client's next sequence number without sending it (held back)."""
+    buf = bytes(msg.pack(c.mav))
+    c.mav.seq = (c.mav.seq + 1) % 256
+    return buf
+
+
+def test_param_set_overtaken_by_a_newer_one_is_not_applied(rig: Rig) -> None:
+    c = rig.client()
+    old_retry = _packed(c, param_set("MIS_TAKEOFF_ALT", 6.5, ParamType.FLOAT))  # sent first, delayed
+    got = of_type(rig.exchange(c, param_set("MIS_TAKEOFF_ALT", 4.0, ParamType.FLOAT)), "PARAM_VALUE")
+    assert got[0].param_value == pytest.approx(4.0)
+    rig.wall_s += 0.3
+    c.send_raw(old_retry)  # arrives after the newer set
+    rig.poll()
+    answer = of_type(c.recv_all(timeout_s=0.05), "PARAM_VALUE")
+    assert rig.params.get("MIS_TAKEOFF_ALT") == pytest.approx(4.0)
+    assert answer and answer[0].param_value == pytest.approx(4.0)  # told the value it has
+    assert rig.link.stats.rx_stale == 1
+    rig.wall_s += 5.0  # long after, an older sequence number is a new sender's (a restarted tool)
+    c.mav.seq = 0
+    rig.exchange(c, param_set("MIS_TAKEOFF_ALT", 5.0, ParamType.FLOAT))
+    assert rig.params.get("MIS_TAKEOFF_ALT") == pytest.approx(5.0)
+
+
+def test_duplicate_param_set_datagram_is_answered_not_applied_again(rig: Rig) -> None:
+    c = rig.client()
+    changes: list[str] = []
+    rig.params.add_listener(lambda name, _v: changes.append(name))
+    buf = _packed(c, param_set("MC_YAW_P", 3.3, ParamType.FLOAT))
+    c.send_raw(buf)
+    c.send_raw(buf)
+    rig.poll()
+    assert len(of_type(c.recv_all(timeout_s=0.05), "PARAM_VALUE")) == 2
+    assert changes == ["MC_YAW_P"] and rig.link.stats.rx_stale == 1
+
+
+def test_command_overtaken_by_a_newer_one_is_not_run(rig: Rig) -> None:
+    c = rig.client()
+    nan = float("nan")
+    old = _packed(c, cmd_long(192, -1, 1, 0, nan, 47.1, 8.1, 500.0))  # reposition A, delayed
+    rig.exchange(c, cmd_long(192, -1, 1, 0, nan, 47.2, 8.2, 500.0))  # reposition B
+    rig.wall_s += 0.3
+    c.send_raw(old)
+    rig.poll()
+    acks = of_type(c.recv_all(timeout_s=0.05), "COMMAND_ACK")
+    assert [a.result for a in acks] == [AckResult.ACCEPTED]
+    assert [cmd.params[4] for cmd in rig.handler.commands] == [pytest.approx(47.2)]
+    assert rig.link.stats.rx_stale == 1
