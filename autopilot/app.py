@@ -275,7 +275,8 @@ class AutopilotProcess:
         self._prepare()
         core = self.core
         sim = self.sim
-        others = [link.fileno() for link in self.links]
+        link_fds = [link.filenos() for link in self.links]
+        others = [fd for fds in link_fds for fd in fds]
         sim_fd = sim.fileno()
         last_hello = 0.0
         last_poll = 0.0
@@ -297,8 +298,8 @@ class AutopilotProcess:
             housekeeping = wall - last_poll >= LINK_HOUSEKEEPING_S
             if housekeeping:
                 last_poll = wall
-            for link, fd in zip(self.links, others, strict=True):
-                if housekeeping or fd in readable:
+            for link, fds in zip(self.links, link_fds, strict=True):
+                if housekeeping or any(fd in readable for fd in fds):
                     link.poll(wall)
                     last_link_poll = wall
             # forwarded commands go out as soon as they are accepted (also while the simulator holds

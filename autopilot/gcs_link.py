@@ -260,6 +260,8 @@ class GcsLink:
         max_untrusted_per_poll: int = 32,
         untrusted_rate_per_s: float = 500.0,
         untrusted_burst: int = 256,
+        main_read_rate_per_s: float = 5000.0,
+        main_read_burst: int = 512,
         signing: SigningState | None = None,
         link_id: int = 0,
     ) -> None:
@@ -280,6 +282,9 @@ class GcsLink:
         self.untrusted_rate_per_s = untrusted_rate_per_s
         self.untrusted_burst = untrusted_burst
         self._untrusted_tokens = float(untrusted_burst)
+        self.main_read_rate_per_s = main_read_rate_per_s
+        self.main_read_burst = main_read_burst
+        self._main_tokens = float(main_read_burst)
         self._untrusted_wall_s: float | None = None
         self._unver_tokens: float | None = None  # bytes; None: full (set on first use)
         self._unver_sim_us = 0
@@ -298,12 +303,17 @@ class GcsLink:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         with contextlib.suppress(OSError):
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if remote is not None:
+            with contextlib.suppress(OSError, AttributeError):  # for the remote's own socket below
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         try:
             self._sock.bind(bind)
         except OSError as e:
             self._sock.close()
             raise OSError(e.errno, f"{name} link: cannot bind UDP {bind[0]}:{bind[1]}: {e.strerror or e}") from None
         self._sock.setblocking(False)
+        self._remote_sock = self._open_remote_socket(remote)
+        self._remote_dgrams = 0  # datagrams read on the remote's own socket
 
         self._rx = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         self._rx.robust_parsing = True
@@ -332,6 +342,26 @@ class GcsLink:
         self._param_origin: Address | None = None
         params.add_listener(self._on_param_changed)
 
+    def _open_remote_socket(self, remote: Address | None) -> socket.socket | None:
+        """A second socket on the link's port, connected to the configured remote: the kernel
+        delivers the remote's datagrams to it (a connected UDP socket matches better than the
+        unconnected one sharing the port, SO_REUSEPORT), so they never queue behind a flood
+        from other addresses on the main socket. None (everything on the main socket) where the
+        platform does not allow it."""
+        if remote is None:
+            return None
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            s.bind(self._sock.getsockname())
+            s.connect(remote)
+            s.setblocking(False)
+        except (OSError, AttributeError) as e:
+            s.close()
+            log.info("%s link: no separate socket for the remote %s:%d (%s)", self.name, remote[0], remote[1], e)
+            return None
+        return s
+
     # ------------------------------------------------------------------ public API
     @property
     def local_address(self) -> Address:
@@ -348,12 +378,26 @@ class GcsLink:
         return list(self._peers)
 
     def fileno(self) -> int:
-        """The socket's file descriptor (for select())."""
+        """The main socket's file descriptor (for select(); see :meth:`filenos`)."""
         return self._sock.fileno()
+
+    def filenos(self) -> list[int]:
+        """The file descriptors to select() on: the main socket and the remote's own, if any."""
+        fds = [self._sock.fileno()]
+        if self._remote_sock is not None:
+            fds.append(self._remote_sock.fileno())
+        return fds
+
+    @property
+    def remote_datagrams(self) -> int:
+        """Datagrams read on the remote's own socket (0 without one)."""
+        return self._remote_dgrams
 
     def close(self) -> None:
         self.params.remove_listener(self._on_param_changed)
         self._sock.close()
+        if self._remote_sock is not None:
+            self._remote_sock.close()
 
     def set_ground_truth(self, gt: GroundTruth) -> None:
         """Latest simulator ground truth, relayed as HIL_STATE_QUATERNION when requested."""
@@ -379,7 +423,25 @@ class GcsLink:
         untrusted_left = min(self.max_untrusted_per_poll, int(self._untrusted_tokens))
         peers = self._peers
         counts = self._counts
-        for _ in range(self.max_datagrams_per_poll):
+        rsock, remote = self._remote_sock, self._remote
+        if rsock is not None and remote is not None:  # the configured remote first, on its own socket
+            for _ in range(self.max_datagrams_per_poll):
+                try:
+                    data = rsock.recv(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as e:  # e.g. ECONNREFUSED: the remote is not listening (ICMP)
+                    log.debug("%s link recv error (remote socket): %s", self.name, e)
+                    continue
+                counts["rx_datagrams"] += 1
+                self._remote_dgrams += 1
+                self._next_any_us = 0
+                self._handle_datagram(data, remote)
+        main_budget = self.max_datagrams_per_poll
+        if rsock is not None:  # the remote has its own socket: the main one is read within a rate
+            main_budget = max(0, min(main_budget, int(self._main_tokens)))
+        main_read = 0
+        for _ in range(main_budget):
             try:
                 data, raw_addr = self._sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -387,6 +449,7 @@ class GcsLink:
             except OSError as e:  # e.g. ICMP errors reported on the socket
                 log.debug("%s link recv error: %s", self.name, e)
                 continue
+            main_read += 1
             counts["rx_datagrams"] += 1
             addr = (str(raw_addr[0]), int(raw_addr[1]))
             peer = peers.get(addr)
@@ -399,7 +462,9 @@ class GcsLink:
             self._next_any_us = 0  # a client may have changed a rate or joined: reschedule
             self._handle_datagram(data, addr)
         else:
-            counts["rx_poll_limited"] += 1  # datagram limit reached; the rest waits
+            counts["rx_poll_limited"] += 1  # datagram limit reached; the rest waits (or the kernel drops it)
+        if rsock is not None:
+            self._main_tokens -= main_read
         self._pump_params()
         self._expire(wall_time_s)
 
@@ -410,6 +475,9 @@ class GcsLink:
         if last is not None and wall_s > last:
             self._untrusted_tokens = min(
                 float(self.untrusted_burst), self._untrusted_tokens + (wall_s - last) * self.untrusted_rate_per_s
+            )
+            self._main_tokens = min(
+                float(self.main_read_burst), self._main_tokens + (wall_s - last) * self.main_read_rate_per_s
             )
 
     def peer_info(self, addr: Address) -> tuple[bool, bool] | None:

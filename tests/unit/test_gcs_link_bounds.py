@@ -183,3 +183,36 @@ def test_command_retry_cache_is_bounded(rig: Rig) -> None:
         rig.poll()
     assert len(rig.handler.commands) == MAX_RECENT_COMMANDS + 300
     assert len(rig.link._recent) <= MAX_RECENT_COMMANDS
+
+
+def test_remote_has_its_own_socket_and_the_main_socket_is_read_within_a_rate(tmp_path: Path) -> None:
+    """The configured remote's datagrams arrive on a socket of their own (connected to it, on
+    the link's port), so a flood queued on the main socket neither delays nor costs them; the
+    main socket is read at most ``main_read_rate_per_s`` per wall second (the rest stays in the
+    kernel's buffer, and beyond it the kernel drops it, at no cost to the autopilot)."""
+    remote = Client(0)
+    r = Rig(tmp_path, remote=remote.addr)
+    remote.dest = ("127.0.0.1", r.port)
+    flood = r.client(sysid=240)
+    try:
+        assert len(r.link.filenos()) == 2
+        r.link.main_read_rate_per_s = 100.0
+        r.link.main_read_burst = 50
+        r.link._main_tokens = 50.0
+        for _ in range(400):
+            flood.send(HB)
+        remote.send(cmd_long(512, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+        r.poll()
+        acks = of_type(remote.recv_all(timeout_s=0.05), "COMMAND_ACK")
+        assert acks and acks[0].command == 512 and acks[0].result == AckResult.ACCEPTED
+        assert r.link.remote_datagrams == 1
+        assert r.link.stats.rx_datagrams == 1 + 50  # the remote's, and the main socket's burst
+        r.wall_s += 1.0
+        r.poll()
+        assert r.link.stats.rx_datagrams == 1 + 50 + 50  # refilled at 100/s, capped at the burst
+        r.wall_s += 0.2
+        r.poll()
+        assert r.link.stats.rx_datagrams == 1 + 50 + 50 + 20
+    finally:
+        remote.close()
+        r.close()
