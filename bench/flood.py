@@ -23,9 +23,10 @@ every command, a hovering snapshot) serviced at 250 Hz of simulated time while t
 arrive on its socket from the same source addresses; it prints the CPU time (``process_time``)
 of ``poll`` + ``service`` per flood datagram and without the flood, and the link's counters.
 
-Lockstep only. A free-running mode is being built on another branch: when it exists, add a
-``--free-running`` flag that passes its option through ``SitlConfig.sim_args`` /
-``autopilot_args`` here (marked FREE-RUNNING below) and report the same table for it.
+``--lockstep off`` runs the pair free-running (the simulator steps on the wall clock and never
+waits; frames the autopilot answers late fly with the held command): the real-time factor is
+then the simulator's own pace, and the frames the autopilot missed under the flood are counted
+from its summary (``free_running``: on time, late, missing).
 """
 
 from __future__ import annotations
@@ -247,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nice", type=int, default=0, help="niceness of the flooding process (default 0)")
     ap.add_argument("--quick", action="store_true", help="100k packets, 5 s quiet phase")
     ap.add_argument("--link-only", action="store_true", help="the link's CPU cost per datagram, in-process")
+    ap.add_argument("--lockstep", choices=("on", "off"), default="on", help="off: the pair free-running")
     args = ap.parse_args(argv)
     if args.quick:
         args.packets, args.quiet_s = 100_000, 5.0
@@ -256,8 +258,13 @@ def main(argv: list[str] | None = None) -> int:
         link_only(args.packets, args.addresses, args.seed)
         return 0
 
-    with tempfile.TemporaryDirectory() as tmp, sitl_pair(Path(tmp), seed=args.seed, speed=1.0) as pair:
-        # FREE-RUNNING: pass the free-running option here (sim_args / autopilot_args) once it exists
+    lockstep = args.lockstep == "on"
+    sim_args = () if lockstep else ("--lockstep", "off")
+    summary: dict[str, object] = {}
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        sitl_pair(Path(tmp), seed=args.seed, speed=1.0, sim_args=sim_args) as pair,
+    ):
         gcs = pair.gcs
         pid = pair.procs.procs["autopilot"].pid
         pids = (pid, pair.procs.procs["sim"].pid)
@@ -292,10 +299,12 @@ def main(argv: list[str] | None = None) -> int:
         end_after = time.monotonic() + 3.0
         after = _measure(gcs, "after", lambda: time.monotonic() >= end_after, hover, pids)
         fr = results[0]
+        summary = pair.stop()
 
     print(
         f"flood: {fr.sent} datagrams from {fr.sources} source addresses (127.10.0.0/16) in {fr.wall_s:.1f} s "
-        f"wall = {fr.rate_per_s:,.0f}/s, send errors {fr.errors}; pair at --speed 1, lockstep, hovering at 3 m"
+        f"wall = {fr.rate_per_s:,.0f}/s, send errors {fr.errors}; pair at --speed 1, "
+        f"{'lockstep' if lockstep else 'free-running'}, hovering at 3 m"
     )
     print(f"{'phase':<7} {'wall s':>7} {'RTF':>6} {'cmds':>5} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>7} "
           f"{'retry':>5} {'no ack':>6} {'max dev m':>9} {'cpu ap':>6} {'cpu sim':>7}")  # fmt: skip
@@ -311,6 +320,10 @@ def main(argv: list[str] | None = None) -> int:
         f"(growth {(rss1 - rss0) / 1024:+.1f} MB; peak VmHWM {hwm / 1024:.1f} MB)"
     )
     print("cpu ap / cpu sim: CPU seconds per wall second of the autopilot / the simulator (2 cores shared)")
+    fr_stats = summary.get("free_running")
+    if isinstance(fr_stats, dict):
+        keys = ("frames", "on_time", "late", "missing", "overruns")
+        print("free-running, whole run: " + ", ".join(f"{k} {fr_stats.get(k)}" for k in keys))
     print(f"RTF flood / quiet: {during.rtf / quiet.rtf:.3f} (ratio in one run; absolute figures depend on load)")
     return 0
 

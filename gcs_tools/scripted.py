@@ -323,8 +323,8 @@ class Gcs:
             return other[0]
         raise AssertionError(f"no PARAM_VALUE for {name}")
 
-    def request_truth(self, rate_hz: float = 50.0) -> None:
-        res = self.command(511, 115, 1e6 / rate_hz)
+    def request_truth(self, rate_hz: float = 50.0, timeout_s: float = 5.0) -> None:
+        res = self.command(511, 115, 1e6 / rate_hz, timeout_s=timeout_s)
         assert res == 0, f"SET_MESSAGE_INTERVAL HIL_STATE_QUATERNION refused: {res}"
 
     def prearm_ok(self) -> bool:
@@ -448,7 +448,10 @@ def sitl_pair(
         if clock is not None:
             gcs.run_until(0.2)  # the same hold again, synchronised now that the autopilot is heard
         if truth_rate_hz:
-            gcs.request_truth(truth_rate_hz)
+            # on the wall clock as long as the start may take: an unclocked autopilot is heard while it
+            # prepares its failure controllers, and answers only between the pieces (on a fresh checkout
+            # one piece compiles numba kernels for longer than a command's usual 5 s)
+            gcs.request_truth(truth_rate_hz, timeout_s=start_timeout_s)
         yield pair
     finally:
         pair.stop()

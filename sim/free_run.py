@@ -10,6 +10,10 @@ which command drives the motors for each frame (an ESC holds its last input) and
   stays on the motors (before any command: rotors off, disarmed);
 * ``late``: a command for an earlier frame arrived (after its frame ended). It is the newest
   input the ESC has, so it drives the motors from then on if nothing newer came.
+* ``signal_lost``: the newest command is older than ``signal_loss_us`` of simulated time (the
+  autopilot died or stalled): the ESCs stop the rotors, as an ESC that loses its input signal
+  does (a model assumption, :data:`ESC_SIGNAL_LOSS_US`), and the vehicle falls; a new command
+  drives them again.
 
 :class:`PaceMonitor` watches the simulator's own pace: a frame sent more than one frame period
 after it was due is an overrun (the machine did not keep ``--speed``); it reports the overrun
@@ -21,6 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ftc_common.messages import ActuatorCommand
+
+ESC_SIGNAL_LOSS_US = 500_000  # simulated us without a new command after which the ESCs stop the rotors
 
 
 @dataclass
@@ -34,6 +40,7 @@ class FreeRunStats:
     future: int = 0  # commands stamped with a frame not sent yet (ignored)
     overruns: int = 0  # frames sent more than one frame period after they were due
     rebases: int = 0  # times the pacing reference was moved (fell behind by more than max_lag_s)
+    signal_lost: int = 0  # frames stepped with the rotors stopped: no command for signal_loss_us
     slip_s: float = 0.0  # wall time given up by the rebases [s]
     wall_s: float = 0.0  # wall time of the free run [s]
     sim_s: float = 0.0  # simulated time of the free run [s]
@@ -51,9 +58,11 @@ class FreeRunStats:
 class EscHold:
     """Which command drives the motors in each frame (see the module docstring)."""
 
-    def __init__(self, n_rotors: int, stats: FreeRunStats) -> None:
+    def __init__(self, n_rotors: int, stats: FreeRunStats, signal_loss_us: int = ESC_SIGNAL_LOSS_US) -> None:
         self.stats = stats
-        self.held = ActuatorCommand(-1, (0.0,) * n_rotors, False)
+        self.signal_loss_us = signal_loss_us
+        self._off = ActuatorCommand(-1, (0.0,) * n_rotors, False)
+        self.held = self._off
         self._awaited_us = -1
         self._current: ActuatorCommand | None = None
         self._open = False
@@ -83,12 +92,21 @@ class EscHold:
         if t > self.held.time_us:
             self.held = cmd
 
+    @property
+    def signal_lost(self) -> bool:
+        """The held command is older than ``signal_loss_us`` at the open frame (none ever came: no)."""
+        return self.held.time_us >= 0 and self._awaited_us - self.held.time_us > self.signal_loss_us
+
     def finish_frame(self) -> ActuatorCommand:
-        """The frame ends: the command to step it with (its own, or the one held)."""
+        """The frame ends: the command to step it with (its own, or the one held; rotors off
+        once the signal is lost)."""
         self._open = False
         self.stats.frames += 1
         if self._current is None:
             self.stats.missing += 1
+        if self.signal_lost:
+            self.stats.signal_lost += 1
+            return self._off
         return self.held
 
 

@@ -28,6 +28,17 @@ counted (summary ``free_running``) and logged per 5 s window when more than 5 % 
 are affected. When the server falls more than ``max_lag_s`` behind the wall clock it moves its
 pacing reference (counted as a rebase) instead of stepping a burst of frames no command can
 answer.
+
+One autopilot at a time. The autopilot is the address the first HEARTBEAT or
+HIL_ACTUATOR_CONTROLS came from. While it is alive (heard within ``peer_timeout_s`` of wall
+time, or the clock is held by the test control), HEARTBEATs and actuator commands from any other
+address are refused: not applied, counted (``foreign_refused``) and logged once per address
+("a second autopilot ... refused"), never merged with the first one's. Once it has been silent
+for ``peer_timeout_s``, it is recorded as lost (logged with the simulated time and the reason:
+lockstep, the world waits for its answer, resending the frame; free-running, the world goes on,
+and after :data:`sim.free_run.ESC_SIGNAL_LOSS_US` without a command the ESCs stop the rotors and
+the vehicle falls), and a new autopilot (a restarted one, on a new port) is taken on explicitly
+(logged, ``takeovers``). Both are listed in the summary (``autopilot_events``).
 """
 
 from __future__ import annotations
@@ -61,6 +72,9 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_STATE_STANDBY = 3  # the simulator's HEARTBEAT system_status while its clock is held (test control)
 HELD_HEARTBEAT_S = 0.2  # wall seconds between those heartbeats
+PEER_TIMEOUT_S = 2.0  # wall seconds of silence after which the autopilot is taken for lost
+MAX_EVENTS = 100  # autopilot events kept for the summary
+MAX_REFUSED_LOGGED = 16  # foreign addresses logged by name (all are counted)
 
 
 @dataclass
@@ -74,6 +88,8 @@ class ServerStats:
     commands: int = 0
     control_bad: int = 0  # test-control datagrams that were not a valid request
     holds: int = 0  # times the clock was held at a granted time (test control)
+    foreign_refused: int = 0  # HEARTBEAT / HIL_ACTUATOR_CONTROLS from a second autopilot, refused
+    takeovers: int = 0  # times a new autopilot address was taken on after the previous one was lost
 
 
 class SimControl:
@@ -161,6 +177,13 @@ class SimServer:
         self._cmd: ActuatorCommand | None = None
         self._out: list[bytes] = []
         self._peer_changed = False
+        self._peer_rx_wall: float | None = None  # wall time of the last datagram from the autopilot
+        self._peer_lost = False
+        self._rotors_stopped = False
+        self._holding = False
+        self._refused_logged: set[tuple[str, int]] = set()
+        self.peer_timeout_s = PEER_TIMEOUT_S
+        self.events: list[dict[str, object]] = []  # autopilot lost / taken on / answering again
         self.control: SimControl | None = None
         self.ctl_sock: socket.socket | None = None
         self._ctl_peer: tuple[str, int] | None = None
@@ -214,6 +237,15 @@ class SimServer:
             return
         t = self.sim.time_us
         next_hb = 0.0
+        self._holding = True
+        try:
+            self._hold_loop(c, t, next_hb)
+        finally:
+            self._holding = False
+            if self._peer_rx_wall is not None:
+                self._peer_rx_wall = max(self._peer_rx_wall, self.clock())  # a hold is no silence
+
+    def _hold_loop(self, c: SimControl, t: int, next_hb: float) -> None:
         while c.held(t) and self._stop_reason is None:
             if self._held_reported_us != t:
                 self._held_reported_us = t
@@ -351,17 +383,70 @@ class SimServer:
             self.stats.bad_packets += 1
         return good
 
-    def _set_peer(self, addr: tuple[str, int]) -> None:
-        """The autopilot is whoever sends HEARTBEAT / HIL_ACTUATOR_CONTROLS (it may restart on a
-        new port): a new address gets the pending frame at once."""
-        if addr != self.peer:
-            self.peer = addr
-            self._peer_changed = True
+    def _event(self, what: str) -> None:
+        """Record (summary ``autopilot_events``, bounded) and log an event of the autopilot link."""
+        t_s = self.sim.time_us * 1e-6
+        if len(self.events) < MAX_EVENTS:
+            self.events.append({"time_s": t_s, "what": what})
+        if self.log is not None:
+            self.log(f"sim: [{t_s:9.3f}] {what}")
+
+    def peer_alive(self) -> bool:
+        """The autopilot was heard within ``peer_timeout_s`` of wall time (or the clock is held)."""
+        if self.peer is None or self._peer_rx_wall is None:
+            return False
+        return self._holding or self.clock() - self._peer_rx_wall <= self.peer_timeout_s
+
+    def check_peer(self) -> None:
+        """Record the autopilot as lost once it has been silent for ``peer_timeout_s``."""
+        if self._peer_lost or self.peer is None or self._peer_rx_wall is None or self.peer_alive():
+            return
+        self._peer_lost = True
+        silent = self.clock() - self._peer_rx_wall
+        host, port = self.peer
+        if self.lockstep:
+            how = f"lockstep: the world waits for its answer (frame resent every {self.resend_s:.1f} s)"
+        else:
+            loss_s = self.esc.signal_loss_us * 1e-6
+            how = f"free-running: the world goes on; the ESCs stop the rotors after {loss_s:.1f} s without a command"
+        self._event(f"autopilot at {host}:{port} lost: nothing received for {silent:.1f} s wall; {how}")
+
+    def _set_peer(self, addr: tuple[str, int]) -> bool:
+        """The autopilot is whoever sent the first HEARTBEAT / HIL_ACTUATOR_CONTROLS. Another
+        address is refused while it is alive, and taken on (a restarted autopilot, on a new
+        port; it gets the pending frame at once) once it is lost. False: refused."""
+        if addr == self.peer:
+            self._peer_rx_wall = self.clock()
+            if self._peer_lost:
+                self._peer_lost = False
+                self._event(f"autopilot at {addr[0]}:{addr[1]} heard again")
+            return True
+        if self.peer is not None and self.peer_alive():
+            self.stats.foreign_refused += 1
+            if addr not in self._refused_logged and len(self._refused_logged) < MAX_REFUSED_LOGGED:
+                self._refused_logged.add(addr)
+                self._event(
+                    f"a second autopilot at {addr[0]}:{addr[1]} refused: the autopilot at "
+                    f"{self.peer[0]}:{self.peer[1]} is alive (its commands are not merged)"
+                )
+            return False
+        if self.peer is not None:
+            self.check_peer()
+            self.stats.takeovers += 1
+            self._event(
+                f"autopilot at {addr[0]}:{addr[1]} taken on in place of the lost one at {self.peer[0]}:{self.peer[1]}"
+            )
+        self.peer = addr
+        self._peer_rx_wall = self.clock()
+        self._peer_lost = False
+        self._peer_changed = True
+        return True
 
     def _handle(self, m: mavlink2.MAVLink_message, addr: tuple[str, int]) -> None:
         mid = m.get_msgId()
         if mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-            self._set_peer(addr)
+            if not self._set_peer(addr):
+                return
             if not self.lockstep:
                 self.esc.receive(self._command(m))
             elif m.time_usec == self._awaited_us and self._cmd is None:
@@ -374,6 +459,8 @@ class SimServer:
                 self.stats.ignored_actuator += 1
         elif mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             self._set_peer(addr)
+        elif addr == self.peer:
+            self._peer_rx_wall = self.clock()
         elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
             if self.peer is None:
                 self.peer = addr
@@ -463,6 +550,7 @@ class SimServer:
             self.send_frame(frame, hb, truth)
             last_send = time.monotonic()
             while self._cmd is None and self._stop_reason is None:
+                self.check_peer()
                 remaining = last_send + self.resend_s - time.monotonic()
                 if remaining <= 0 or self._peer_changed:
                     self._peer_changed = False
@@ -536,7 +624,18 @@ class SimServer:
             if not self.esc.answered:
                 self.poll(0.0)  # what is already queued still counts
             missing = not self.esc.answered
+            stopped = self.esc.signal_lost
             self.sim.advance(self.esc.finish_frame())
+            if stopped != self._rotors_stopped:
+                self._rotors_stopped = stopped
+                loss_s = self.esc.signal_loss_us * 1e-6
+                self._event(
+                    f"no command for {loss_s:.1f} s: the ESCs stopped the rotors (signal loss)"
+                    if stopped
+                    else "commands resumed: the ESCs drive the rotors again"
+                )
+            if k % 50 == 0:
+                self.check_peer()
             self.free.overruns += overrun
             k += 1
             rep = monitor.frame(clock(), overrun, missing, frame_s)
@@ -572,6 +671,9 @@ class SimServer:
         s["ignored_actuator_packets"] = self.stats.ignored_actuator
         s["frames_sent"] = self.stats.frames_sent
         s["resends"] = self.stats.resends
+        s["foreign_refused"] = self.stats.foreign_refused
+        s["takeovers"] = self.stats.takeovers
+        s["autopilot_events"] = list(self.events)
         if self.control is not None:
             s["control_holds"] = self.stats.holds
             s["control_bad"] = self.stats.control_bad

@@ -297,3 +297,23 @@ def test_merged_frames_keep_the_newest_imu_and_everything_the_skipped_ones_broug
     assert m.gps == gps and m.battery == bat  # nothing newer came: the older ones are kept
     newer_gps = GpsFix(12000, 47.0, 8.0, 501.0, (0.0, 0.0, 0.0), 0.1, 0.1, 3, 12)
     assert merge_frames(old, SimFrame(imu(12000), newer_gps, None, None)).gps == newer_gps
+
+
+def test_the_escs_stop_the_rotors_when_the_commands_stop_and_resume_with_a_new_one() -> None:
+    st = FreeRunStats()
+    esc = EscHold(4, st, signal_loss_us=500_000)
+    esc.start_frame(0)
+    esc.receive(_cmd(0, 0.6))
+    esc.finish_frame()
+    t = 4000
+    while t <= 500_000:  # 0.5 s of frames without a command: the last one is held
+        esc.start_frame(t)
+        assert esc.finish_frame() == _cmd(0, 0.6)
+        t += 4000
+    esc.start_frame(t)  # older than 0.5 s now: signal lost, rotors off (the vehicle falls)
+    off = esc.finish_frame()
+    assert off.controls == (0.0,) * 4 and not off.armed and st.signal_lost == 1
+    t += 4000
+    esc.start_frame(t)
+    esc.receive(_cmd(t, 0.7))
+    assert esc.finish_frame() == _cmd(t, 0.7) and st.signal_lost == 1
