@@ -303,14 +303,16 @@ class GcsLink:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         with contextlib.suppress(OSError):
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        if remote is not None:
-            with contextlib.suppress(OSError, AttributeError):  # for the remote's own socket below
-                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         try:
             self._sock.bind(bind)
         except OSError as e:
             self._sock.close()
             raise OSError(e.errno, f"{name} link: cannot bind UDP {bind[0]}:{bind[1]}: {e.strerror or e}") from None
+        if remote is not None:
+            # after the bind (a port nobody else holds, SO_REUSEPORT or not), so that only the
+            # remote's own socket below can join it
+            with contextlib.suppress(OSError, AttributeError):
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         self._sock.setblocking(False)
         self._remote_sock = self._open_remote_socket(remote)
         self._remote_dgrams = 0  # datagrams read on the remote's own socket

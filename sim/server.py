@@ -444,6 +444,8 @@ class SimServer:
 
     def _handle(self, m: mavlink2.MAVLink_message, addr: tuple[str, int]) -> None:
         mid = m.get_msgId()
+        if addr == self.peer:
+            self._peer_rx_wall = self.clock()
         if mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
             if not self._set_peer(addr):
                 return
@@ -459,8 +461,6 @@ class SimServer:
                 self.stats.ignored_actuator += 1
         elif mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             self._set_peer(addr)
-        elif addr == self.peer:
-            self._peer_rx_wall = self.clock()
         elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
             if self.peer is None:
                 self.peer = addr

@@ -230,10 +230,19 @@ def test_restarted_autopilot_on_new_port_gets_the_pending_frame_and_duration_sto
             first.actuators(m.time_usec)
             m = first.recv("HIL_SENSOR")
         pending = m.time_usec
-        # "restart": a new socket announces itself with a HEARTBEAT and gets the pending frame
-        second.heartbeat()
-        m = second.recv("HIL_SENSOR", timeout_s=0.9)  # sooner than the 1 s re-send
-        assert m.time_usec == pending
+        # "restart": a new socket announces itself with HEARTBEATs; while the first one may still be
+        # alive it is refused (issue 17: never merged), once the first has been silent for the
+        # simulator's peer timeout (2 s wall) it is taken on and gets the pending frame at once
+        t_first_silent = time.monotonic()
+        m = None
+        while m is None and time.monotonic() - t_first_silent < 10.0:
+            second.heartbeat()
+            try:
+                m = second.recv("HIL_SENSOR", timeout_s=0.2)
+            except AssertionError:
+                continue
+        assert m is not None and m.time_usec == pending
+        assert time.monotonic() - t_first_silent >= 2.0 - 0.05
         while True:
             second.actuators(m.time_usec)
             try:
@@ -253,3 +262,5 @@ def test_restarted_autopilot_on_new_port_gets_the_pending_frame_and_duration_sto
     assert summary["fault_events"] == [
         {"time_s": pytest.approx(0.1), "source": "schedule", "what": "motor 2 WRONG lambda=0.5"}
     ]
+    assert summary["foreign_refused"] > 0 and summary["takeovers"] == 1
+    assert "taken on in place of the lost one" in out
