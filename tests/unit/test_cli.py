@@ -49,6 +49,8 @@ class ScriptedVehicle:
         }
         self.custom_mode = int(Px4Mode.POSCTL)
         self.armed = False
+        self.late_echo = False  # answer each accepted PARAM_SET with the previous value first (a late answer)
+        self.param_sets: list[str] = []
         self.commands: list[tuple[int, tuple[float, ...]]] = []
         self.command_ints: list[Any] = []
         self._stop = threading.Event()
@@ -105,12 +107,15 @@ class ScriptedVehicle:
                     self._param_value(name)
             elif mtype == "PARAM_SET":
                 name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+                self.param_sets.append(name)
                 if name in self.params:
                     ptype = self.params[name][1]
                     value = decode_param_value(msg.param_value, msg.param_type)
                     # refuse out of range (MC_ROLLRATE_P <= 1) and wrong types, like the autopilot
                     ok = msg.param_type == ptype and not (name == "MC_ROLLRATE_P" and value > 1.0)
                     if ok:
+                        if self.late_echo:
+                            self._param_value(name)  # the answer to an earlier set, arriving late
                         self.params[name] = (value, ptype)
                     self._param_value(name)
 
@@ -586,3 +591,18 @@ def test_demo_flies_the_seed_it_is_given_zero_included(argv: list[str], expected
 
     assert demo_settings(cli.build_parser().parse_args(["demo", *argv])) == expected
     assert demo_settings(cli.build_parser().parse_args(["demo", "--seed", "7", "--speed", "0"]))[1:] == (7, 0.0)
+
+
+def test_param_set_takes_the_answer_with_the_value_set_not_a_late_one(vehicle: tuple[ScriptedVehicle, str]) -> None:
+    from gcs_tools.client import MAV_PARAM_TYPE_REAL32, VehicleClient
+
+    v, connect = vehicle
+    v.late_echo = True
+    with VehicleClient(connect) as client:
+        assert client.wait_heartbeat(5.0) is not None
+        got = client.param_set("MIS_TAKEOFF_ALT", 4.0, MAV_PARAM_TYPE_REAL32)
+        assert got is not None and got.value == pytest.approx(4.0)  # not the late 2.5
+        assert v.param_sets == ["MIS_TAKEOFF_ALT"]
+        refused = client.param_set("MC_ROLLRATE_P", 5.0, MAV_PARAM_TYPE_REAL32)  # out of range: kept
+        assert refused is not None and refused.value == pytest.approx(0.15)
+        assert v.param_sets.count("MC_ROLLRATE_P") == 2  # the kept value answered two sends
