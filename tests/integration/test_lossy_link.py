@@ -102,12 +102,13 @@ def test_commands_and_parameters_complete_over_a_lossy_link_and_act_once(tmp_pat
         try:
             gcs.wait(lossy_heard, 60.0, "HEARTBEAT through the proxy")
             gcs.wait(gcs.prearm_ok, 60.0, "pre-arm checks")
-            held_at = gcs.sim_time_s  # the clock stays held here until the takeoff is acked
+            truth_at = gcs.truth.t_s[-1]  # the clock stays held here until the takeoff is acked
             for value in (4.0, 6.5, 4.0):  # each answered with its own value, none undone by a late retry
                 assert lossy.set_param("MIS_TAKEOFF_ALT", value) == value
             assert lossy.command(400, 1.0, timeout_s=15.0) == 0
             assert lossy.command(22, NAN, NAN, NAN, NAN, NAN, NAN, NAN, timeout_s=15.0) == 0
-            assert gcs.sim_time_s == held_at
+            gcs.drain()
+            assert gcs.truth.t_s[-1] == truth_at  # no frame was stepped meanwhile
             # the clean GCS sees one climb to 4 m, not a second takeoff from a retry
             gcs.wait(lambda: gcs.mode() == "LOITER" and gcs.landed_state() == 2, 90.0, "takeoff complete")
             gcs.wait_sim(2.0)
