@@ -14,6 +14,15 @@ here, every other command via the :class:`CommandHandler`), PARAM protocol v1 wi
 INT32 encoding, the (empty) mission protocol, TIMESYNC, multi-chunk STATUSTEXT and GCS
 heartbeat-loss detection. Messages the link does not handle go to ``forward`` if given.
 
+Nothing is applied twice on a lossy, duplicating, reordering link: a retried command (same
+parameters, or COMMAND_LONG confirmation > 0) within ``dedup_window_s`` is answered from the
+retry cache; a command or PARAM_SET that its sender sent *before* the one last applied for that
+command / parameter (an older MAVLink sequence number from the same client, system and
+component, within ``dedup_window_s``), or a second copy of the same datagram, is answered
+(COMMAND_ACK from the cache, PARAM_VALUE with the current value) and not applied (``rx_stale``):
+otherwise an overtaken retry of an earlier PARAM_SET would undo the newer value. Not PX4
+behaviour (PX4 applies every PARAM_SET); MAVLink's parameter protocol has no other way to tell.
+
 Bounded clients (PX4 keeps a fixed set of MAVLink instances, each with one partner; here one
 instance serves a bounded set). At most ``MAV_CLIENTS_MAX`` destinations per link, the
 configured remote included. A destination is *trusted* when it is the configured remote or a
@@ -129,6 +138,9 @@ class LinkStats:
     truncated frames (``rx_truncated`` is the truncated subset), ``rx_unknown`` frames with an
     unknown message id, ``rx_wrong_target`` messages addressed to another system/component,
     ``rx_duplicate`` retried commands answered from the cache without reaching the handler,
+    ``rx_stale`` PARAM_SETs and commands not applied because they were sent before the one last
+    applied (an older MAVLink sequence number from the same source, within the dedup window: a
+    retry or a duplicate overtaken on a reordering link) or are a duplicate datagram of it,
     ``rx_shed`` datagrams from untrusted sources dropped unparsed (processing budget spent),
     ``clients_evicted`` unverified clients dropped for a newcomer, ``clients_refused``
     newcomers not served (table full of trusted destinations), ``tx_unverified_dropped``
@@ -145,6 +157,7 @@ class LinkStats:
     rx_unknown: int = 0
     rx_wrong_target: int = 0
     rx_duplicate: int = 0
+    rx_stale: int = 0
     rx_poll_limited: int = 0
     tx: int = 0
     tx_errors: int = 0
@@ -187,6 +200,14 @@ class _CmdRecord:
     wall_s: float
     result: AckResult
     pending: bool
+    seq: int = 0  # MAVLink sequence number of the datagram that ran the command
+    applied_wall_s: float = 0.0  # when it ran (wall s)
+
+
+def _seq_behind(seq: int, newest: int) -> bool:
+    """True when MAVLink sequence number ``seq`` was sent before ``newest`` by the same sender
+    (modulo 256, within half the ring)."""
+    return 0 < (newest - seq) % 256 < 128
 
 
 @dataclass
@@ -240,6 +261,8 @@ class GcsLink:
         max_untrusted_per_poll: int = 32,
         untrusted_rate_per_s: float = 500.0,
         untrusted_burst: int = 256,
+        main_read_rate_per_s: float = 5000.0,
+        main_read_burst: int = 512,
         signing: SigningState | None = None,
         link_id: int = 0,
     ) -> None:
@@ -260,6 +283,9 @@ class GcsLink:
         self.untrusted_rate_per_s = untrusted_rate_per_s
         self.untrusted_burst = untrusted_burst
         self._untrusted_tokens = float(untrusted_burst)
+        self.main_read_rate_per_s = main_read_rate_per_s
+        self.main_read_burst = main_read_burst
+        self._main_tokens = float(main_read_burst)
         self._untrusted_wall_s: float | None = None
         self._unver_tokens: float | None = None  # bytes; None: full (set on first use)
         self._unver_sim_us = 0
@@ -283,7 +309,14 @@ class GcsLink:
         except OSError as e:
             self._sock.close()
             raise OSError(e.errno, f"{name} link: cannot bind UDP {bind[0]}:{bind[1]}: {e.strerror or e}") from None
+        if remote is not None:
+            # after the bind (a port nobody else holds, SO_REUSEPORT or not), so that only the
+            # remote's own socket below can join it
+            with contextlib.suppress(OSError, AttributeError):
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
         self._sock.setblocking(False)
+        self._remote_sock = self._open_remote_socket(remote)
+        self._remote_dgrams = 0  # datagrams read on the remote's own socket
 
         self._rx = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         self._rx.robust_parsing = True
@@ -302,6 +335,8 @@ class GcsLink:
         self._next_any_us = 0  # earliest simulated time at which some stream is due
         self._ctx = streams.StreamContext(hil_flag=hil_flag)
         self._recent: dict[tuple[Address, int, int, int], _CmdRecord] = {}
+        # last applied PARAM_SET per (client, sysid, compid, name): (MAVLink seq, wall s)
+        self._param_sets: dict[tuple[Address, int, int, str], tuple[int, float]] = {}
         self._pending: list[_Pending] = []
         self._statustext_id = 0
         self._gcs_hb_wall_s: float | None = None
@@ -309,6 +344,26 @@ class GcsLink:
         self._lost = False
         self._param_origin: Address | None = None
         params.add_listener(self._on_param_changed)
+
+    def _open_remote_socket(self, remote: Address | None) -> socket.socket | None:
+        """A second socket on the link's port, connected to the configured remote: the kernel
+        delivers the remote's datagrams to it (a connected UDP socket matches better than the
+        unconnected one sharing the port, SO_REUSEPORT), so they never queue behind a flood
+        from other addresses on the main socket. None (everything on the main socket) where the
+        platform does not allow it."""
+        if remote is None:
+            return None
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            s.bind(self._sock.getsockname())
+            s.connect(remote)
+            s.setblocking(False)
+        except (OSError, AttributeError) as e:
+            s.close()
+            log.info("%s link: no separate socket for the remote %s:%d (%s)", self.name, remote[0], remote[1], e)
+            return None
+        return s
 
     # ------------------------------------------------------------------ public API
     @property
@@ -326,12 +381,26 @@ class GcsLink:
         return list(self._peers)
 
     def fileno(self) -> int:
-        """The socket's file descriptor (for select())."""
+        """The main socket's file descriptor (for select(); see :meth:`filenos`)."""
         return self._sock.fileno()
+
+    def filenos(self) -> list[int]:
+        """The file descriptors to select() on: the main socket and the remote's own, if any."""
+        fds = [self._sock.fileno()]
+        if self._remote_sock is not None:
+            fds.append(self._remote_sock.fileno())
+        return fds
+
+    @property
+    def remote_datagrams(self) -> int:
+        """Datagrams read on the remote's own socket (0 without one)."""
+        return self._remote_dgrams
 
     def close(self) -> None:
         self.params.remove_listener(self._on_param_changed)
         self._sock.close()
+        if self._remote_sock is not None:
+            self._remote_sock.close()
 
     def set_ground_truth(self, gt: GroundTruth) -> None:
         """Latest simulator ground truth, relayed as HIL_STATE_QUATERNION when requested."""
@@ -357,7 +426,25 @@ class GcsLink:
         untrusted_left = min(self.max_untrusted_per_poll, int(self._untrusted_tokens))
         peers = self._peers
         counts = self._counts
-        for _ in range(self.max_datagrams_per_poll):
+        rsock, remote = self._remote_sock, self._remote
+        if rsock is not None and remote is not None:  # the configured remote first, on its own socket
+            for _ in range(self.max_datagrams_per_poll):
+                try:
+                    data = rsock.recv(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError as e:  # e.g. ECONNREFUSED: the remote is not listening (ICMP)
+                    log.debug("%s link recv error (remote socket): %s", self.name, e)
+                    continue
+                counts["rx_datagrams"] += 1
+                self._remote_dgrams += 1
+                self._next_any_us = 0
+                self._handle_datagram(data, remote)
+        main_budget = self.max_datagrams_per_poll
+        if rsock is not None:  # the remote has its own socket: the main one is read within a rate
+            main_budget = max(0, min(main_budget, int(self._main_tokens)))
+        main_read = 0
+        for _ in range(main_budget):
             try:
                 data, raw_addr = self._sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -365,6 +452,7 @@ class GcsLink:
             except OSError as e:  # e.g. ICMP errors reported on the socket
                 log.debug("%s link recv error: %s", self.name, e)
                 continue
+            main_read += 1
             counts["rx_datagrams"] += 1
             addr = (str(raw_addr[0]), int(raw_addr[1]))
             peer = peers.get(addr)
@@ -377,7 +465,9 @@ class GcsLink:
             self._next_any_us = 0  # a client may have changed a rate or joined: reschedule
             self._handle_datagram(data, addr)
         else:
-            counts["rx_poll_limited"] += 1  # datagram limit reached; the rest waits
+            counts["rx_poll_limited"] += 1  # datagram limit reached; the rest waits (or the kernel drops it)
+        if rsock is not None:
+            self._main_tokens -= main_read
         self._pump_params()
         self._expire(wall_time_s)
 
@@ -388,6 +478,9 @@ class GcsLink:
         if last is not None and wall_s > last:
             self._untrusted_tokens = min(
                 float(self.untrusted_burst), self._untrusted_tokens + (wall_s - last) * self.untrusted_rate_per_s
+            )
+            self._main_tokens = min(
+                float(self.main_read_burst), self._main_tokens + (wall_s - last) * self.main_read_rate_per_s
             )
 
     def peer_info(self, addr: Address) -> tuple[bool, bool] | None:
@@ -735,6 +828,12 @@ class GcsLink:
         key = (peer.addr, src[0], src[1], cmd)
         pkey = _params_key(params)
         rec = self._recent.get(key)
+        seq = int(m.get_seq())
+        if rec is not None and self._wall_s - rec.applied_wall_s <= self.dedup_window_s and _seq_behind(seq, rec.seq):
+            # sent before the one that ran (a retry overtaken on a reordering link): never re-run it
+            self._counts["rx_stale"] += 1
+            self._send_ack(peer, cmd, AckResult.IN_PROGRESS if rec.pending else rec.result, src)
+            return
         if (
             rec is not None
             and (rec.pending or rec.result == AckResult.ACCEPTED)  # a refusal did nothing: re-run
@@ -756,7 +855,7 @@ class GcsLink:
             log.exception("%s link: command handler failed on %d", self.name, cmd)
             outcome = CommandOutcome(AckResult.FAILED, "internal error")
         self._recent.pop(key, None)
-        self._recent[key] = _CmdRecord(pkey, self._wall_s, outcome.result, outcome.pending)
+        self._recent[key] = _CmdRecord(pkey, self._wall_s, outcome.result, outcome.pending, seq, self._wall_s)
         while len(self._recent) > MAX_RECENT_COMMANDS:  # oldest first (insertion order)
             del self._recent[next(iter(self._recent))]
         if outcome.pending:
@@ -865,6 +964,23 @@ class GcsLink:
             return
         pdef = self.params.definition(name)
         index = self.params.index_of(name)
+        skey = (peer.addr, m.get_srcSystem(), m.get_srcComponent(), name)
+        seq = int(m.get_seq())
+        last = self._param_sets.get(skey)
+        if (
+            last is not None
+            and self._wall_s - last[1] <= self.dedup_window_s
+            and (seq == last[0] or _seq_behind(seq, last[0]))
+        ):
+            # the same datagram again, or a set sent before the one applied last (a retry overtaken
+            # on a reordering link): applying it would undo the newer value. Answer the current one.
+            self._counts["rx_stale"] += 1
+            self._send(self._param_value_msg(index), peer)
+            return
+        self._param_sets.pop(skey, None)
+        self._param_sets[skey] = (seq, self._wall_s)
+        while len(self._param_sets) > MAX_RECENT_COMMANDS:  # oldest first (insertion order)
+            del self._param_sets[next(iter(self._param_sets))]
         wire_type = int(m.param_type)
         if wire_type != int(pdef.type):
             reason = f"{name}: type mismatch (got {wire_type}, is {int(pdef.type)})"
@@ -1036,6 +1152,8 @@ class GcsLink:
         stale = [k for k, r in self._recent.items() if wall_s - r.wall_s > 10 * self.dedup_window_s and not r.pending]
         for k in stale:
             del self._recent[k]
+        for sk in [k for k, (_, t) in self._param_sets.items() if wall_s - t > 10 * self.dedup_window_s]:
+            del self._param_sets[sk]
         for p in [p for p in self._pending if wall_s - p.wall_s > self.pending_timeout_s]:
             self._pending.remove(p)
             rec = self._recent.get(p.key)
