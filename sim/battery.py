@@ -8,12 +8,23 @@ current I = P / OCV. Capacity and cell count come from the vehicle file. Time in
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from sim.config import BatteryConfig
+
+
+@numba.njit(cache=True, fastmath=False)
+def abs_cubed_sum(w: npt.NDArray[np.float64]) -> float:
+    """sum(|w_i|^3) of the rotor speeds [rad^3/s^3] (``math.pow``: the same rounding as Python's)."""
+    s = 0.0
+    for i in range(w.shape[0]):
+        s += math.pow(abs(w[i]), 3.0)
+    return s
 
 
 @dataclass(frozen=True)
@@ -49,8 +60,12 @@ class Battery:
         return self._cells * (c.cell_empty_v + (c.cell_full_v - c.cell_empty_v) * self.soc)
 
     def power_w(self, rotor_speeds_rad_s: npt.NDArray[np.float64]) -> float:
-        mech = self._k * sum(abs(w) ** 3 for w in rotor_speeds_rad_s.tolist())
-        return mech / self._cfg.efficiency + self._cfg.avionics_w
+        """Electrical power [W] drawn at these rotor speeds [rad/s]."""
+        return self.power_from_w3(abs_cubed_sum(rotor_speeds_rad_s))
+
+    def power_from_w3(self, sum_abs_w3: float) -> float:
+        """Electrical power [W] from sum(|w_i|^3) of the rotor speeds (:func:`abs_cubed_sum`)."""
+        return self._k * sum_abs_w3 / self._cfg.efficiency + self._cfg.avionics_w
 
     def motor_current_per_w3(self) -> float:
         """A motor's share of the battery current per rotor speed cubed [A s^3/rad^3]:
@@ -59,8 +74,12 @@ class Battery:
 
     def update(self, rotor_speeds_rad_s: npt.NDArray[np.float64], dt_s: float) -> None:
         """Draw the present load for ``dt_s`` seconds."""
+        self.update_w3(abs_cubed_sum(rotor_speeds_rad_s), dt_s)
+
+    def update_w3(self, sum_abs_w3: float, dt_s: float) -> None:
+        """:meth:`update` from sum(|w_i|^3) of the rotor speeds [rad^3/s^3]."""
         ocv = self.open_circuit_v()
-        self.current_a = self.power_w(rotor_speeds_rad_s) / ocv
+        self.current_a = self.power_from_w3(sum_abs_w3) / ocv
         self.voltage_v = max(0.0, ocv - self._cells * self._cfg.cell_resistance_ohm * self.current_a)
         self.consumed_mah += self.current_a * dt_s / 3.6
 

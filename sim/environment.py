@@ -9,10 +9,21 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import numpy.typing as npt
 
 from sim.config import WindConfig
+
+Array = npt.NDArray[np.float64]
+
+
+@numba.njit(cache=True, fastmath=False)
+def gust_step(gust: Array, noise: Array, a: float, c: float) -> None:
+    """One Gauss-Markov step of the gust per axis, in place: ``g = a g + c n`` with
+    ``a = exp(-dt / tau)``, ``c = sigma sqrt(1 - a^2)`` and ``noise`` n ~ N(0, 1) (3 values)."""
+    for i in range(3):
+        gust[i] = a * gust[i] + c * noise[i]
 
 
 class Wind:
@@ -21,21 +32,33 @@ class Wind:
     def __init__(self, cfg: WindConfig, rng: np.random.Generator) -> None:
         self._cfg = cfg
         self._rng = rng
-        self._mean = np.array(cfg.mean_ned_m_s, dtype=np.float64)
-        self._gust = np.zeros(3)
+        self.mean_ned_m_s = np.array(cfg.mean_ned_m_s, dtype=np.float64)
+        self.gust_ned_m_s = np.zeros(3)  # the gust part [m/s] (the simulator's frame kernel steps it in place)
 
     @property
     def gusty(self) -> bool:
         return self._cfg.gust_std_m_s > 0.0
 
+    def coefficients(self, dt_s: float) -> tuple[float, float]:
+        """(a, c) of :func:`gust_step` for steps of ``dt_s`` seconds."""
+        a = math.exp(-dt_s / self._cfg.gust_tau_s)
+        return a, self._cfg.gust_std_m_s * math.sqrt(1.0 - a * a)
+
+    def draw_into(self, out: Array) -> None:
+        """Fill ``out`` with the N(0, 1) draws of ``len(out) / 3`` gust steps (3 each, in step order:
+        the same numbers as one draw of 3 per step)."""
+        self._rng.standard_normal(out=out)
+
     def advance(self, dt_s: float) -> None:
         """Advance the gust process by ``dt_s`` seconds (no draw when there are no gusts)."""
         if not self.gusty:
             return
-        a = math.exp(-dt_s / self._cfg.gust_tau_s)
-        self._gust = a * self._gust + self._cfg.gust_std_m_s * math.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
+        a, c = self.coefficients(dt_s)
+        draws = np.empty(3)
+        self.draw_into(draws)
+        gust_step(self.gust_ned_m_s, draws, a, c)
 
-    def velocity_ned_m_s(self) -> npt.NDArray[np.float64]:
+    def velocity_ned_m_s(self) -> Array:
         """Present velocity of the air NED [m/s] (the direction the air moves towards)."""
-        out: npt.NDArray[np.float64] = self._mean + self._gust
+        out: Array = self.mean_ned_m_s + self.gust_ned_m_s
         return out

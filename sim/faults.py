@@ -106,7 +106,7 @@ class FaultState:
         self.sensors = {u: FailureType.OK for u in SENSOR_NAMES.values()}
 
     def any_sensor_fault(self) -> bool:
-        return any(t != FailureType.OK for t in self.sensors.values())
+        return any(self.sensors.values())  # FailureType.OK is 0
 
     def sensor(self, unit: FailureUnit) -> FailureType:
         return self.sensors[unit]

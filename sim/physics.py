@@ -143,7 +143,7 @@ def motor_targets(
     w_cmd_rad_s: Array,
     armed: bool,
     lam: Array,
-    stuck: npt.NDArray[np.bool_],
+    stuck: npt.NDArray[np.bool_] | Array,  # nonzero: stuck
     w_stuck_rad_s: Array,
     w_min_rad_s: float,
     w_max_rad_s: float,
@@ -245,16 +245,17 @@ def derivative(x: Array, w_tgt: Array, p: Array, dx: Array) -> None:
 
 
 @numba.njit(cache=True, fastmath=False)
-def step(x: Array, w_cmd: Array, dt: float, p: Array) -> Array:
-    """One fixed RK4 step of length ``dt`` [s]; ``w_cmd`` is the speed each motor tracks
-    [rad/s] (see :func:`motor_targets`). Returns the new state (``x`` is not modified).
-    The quaternion is renormalised and the eq. 2.12 slew limit is enforced exactly."""
+def rk4_into(x: Array, w_cmd: Array, dt: float, p: Array, k: Array, out: Array) -> None:
+    """One fixed RK4 step of length ``dt`` [s] from ``x`` into ``out`` (``x`` is not modified);
+    ``w_cmd`` is the speed each motor tracks [rad/s] (see :func:`motor_targets`); ``k`` is a
+    (5, len(x)) scratch array. The quaternion is renormalised and the eq. 2.12 slew limit is
+    enforced exactly."""
     ns = x.shape[0]
-    k1 = np.empty(ns)
-    k2 = np.empty(ns)
-    k3 = np.empty(ns)
-    k4 = np.empty(ns)
-    xt = np.empty(ns)
+    k1 = k[0]
+    k2 = k[1]
+    k3 = k[2]
+    k4 = k[3]
+    xt = k[4]
     derivative(x, w_cmd, p, k1)
     h = 0.5 * dt
     for j in range(ns):
@@ -266,7 +267,6 @@ def step(x: Array, w_cmd: Array, dt: float, p: Array) -> Array:
     for j in range(ns):
         xt[j] = x[j] + dt * k3[j]
     derivative(xt, w_cmd, p, k4)
-    out = np.empty(ns)
     d6 = dt / 6.0
     for j in range(ns):
         out[j] = x[j] + d6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
@@ -283,18 +283,25 @@ def step(x: Array, w_cmd: Array, dt: float, p: Array) -> Array:
         elif w_new2 < w_old2 - slew_dt:
             w_new = math.sqrt(max(w_old2 - slew_dt, 0.0))
         out[j] = w_new
+
+
+@numba.njit(cache=True, fastmath=False)
+def step(x: Array, w_cmd: Array, dt: float, p: Array) -> Array:
+    """One fixed RK4 step of length ``dt`` [s] (:func:`rk4_into`); returns the new state."""
+    ns = x.shape[0]
+    out = np.empty(ns)
+    rk4_into(x, w_cmd, dt, p, np.empty((5, ns)), out)
     return out
 
 
 @numba.njit(cache=True, fastmath=False)
-def step_ground(x: Array, w_cmd: Array, dt: float, p: Array, out: Array) -> Array:
-    """:func:`step` followed by ground contact at z = 0.
+def ground_contact(x: Array, xn: Array, out: Array) -> None:
+    """Ground contact at z = 0 applied to ``xn``, the state one step after ``x``.
 
     If the step ends at or below the ground the vehicle is put back on it with zero velocity
     and zero body rates (no penetration, no bounce, friction); a vehicle that was already
     resting keeps its horizontal position and attitude. ``out`` receives the contact
     flag, the vertical and horizontal speed before the clamp and cos(tilt) (``OUT_*``)."""
-    xn = step(x, w_cmd, dt, p)
     qx = xn[7]
     qy = xn[8]
     out[OUT_COS_TILT] = 1.0 - 2.0 * (qx * qx + qy * qy)
@@ -316,6 +323,13 @@ def step_ground(x: Array, w_cmd: Array, dt: float, p: Array, out: Array) -> Arra
             xn[j] = 0.0
     else:
         out[OUT_CONTACT] = 0.0
+
+
+@numba.njit(cache=True, fastmath=False)
+def step_ground(x: Array, w_cmd: Array, dt: float, p: Array, out: Array) -> Array:
+    """:func:`step` followed by :func:`ground_contact`; returns the new state."""
+    xn = step(x, w_cmd, dt, p)
+    ground_contact(x, xn, out)
     return xn
 
 

@@ -26,7 +26,7 @@ from ftc_common.messages import (
 from ftc_common.vehicle import GRAVITY_M_S2
 from sim.config import SimConfig
 from sim.faults import FailureType, FailureUnit, FaultState
-from sim.physics import IDX_OMEGA, IDX_POS, IDX_QUAT, IDX_VEL
+from sim.physics import IDX_OMEGA, IDX_POS, IDX_QUAT, IDX_ROTOR, IDX_VEL, derivative
 
 Array = npt.NDArray[np.float64]
 
@@ -41,17 +41,21 @@ _LAPSE_K_M = 0.0065
 _ISA_EXP = 5.25588
 
 
+@numba.njit(cache=True, fastmath=False)
 def isa_pressure_hpa(alt_msl_m: float) -> float:
     """ISA static pressure [hPa] at an altitude above mean sea level [m]."""
     return _P0_HPA * (1.0 - _LAPSE_K_M * alt_msl_m / _T0_K) ** _ISA_EXP
 
 
+@numba.njit(cache=True, fastmath=False)
 def isa_altitude_m(pressure_hpa: float) -> float:
     """Inverse of :func:`isa_pressure_hpa`: pressure altitude [m]."""
     return _T0_K / _LAPSE_K_M * (1.0 - (max(pressure_hpa, 1e-3) / _P0_HPA) ** (1.0 / _ISA_EXP))
 
 
+@numba.njit(cache=True, fastmath=False)
 def isa_temperature_degc(alt_msl_m: float) -> float:
+    """ISA temperature [degC] at an altitude above mean sea level [m]."""
     return _T0_K - _LAPSE_K_M * alt_msl_m - 273.15
 
 
@@ -75,23 +79,56 @@ class GeoReference:
         return lat, lon, self.alt_msl_m - d_m
 
 
-_ZERO3 = np.zeros(3)
+# _sensor_kernel output layout
+V_GYRO = 0  # 0..2 gyro FRD [rad/s] (bias, noise, clipped)
+V_ACCEL = 3  # 3..5 specific force FRD [m/s^2] (bias, noise, clipped)
+V_MAG = 6  # 6..8 magnetic field FRD [gauss] (noise)
+V_BARO = 9  # 9 static pressure [hPa] (noise), 10 pressure altitude [m], 11 temperature [degC] (noise)
+V_TRUE_ACCEL = 12  # 12..14 true specific force FRD [m/s^2]
+V_STATE = 15  # 15.. a copy of the physics state x (layout physics.IDX_*)
+N_IMU_DRAWS = 11  # N(0, 1) draws per IMU frame: gyro 3, accel 3, mag 3, baro, temperature
+# constants of the kernel (one array: an array argument costs ~0.2 us of dispatch)
+C_FIELD = 0  # 0..2 earth field NED [gauss]
+C_SIGMA = 3  # 3..13 1-sigma noise per draw (N_IMU_DRAWS)
+C_GYRO_BIAS = 14  # 14..16 [rad/s]
+C_ACCEL_BIAS = 17  # 17..19 [m/s^2]
+C_SIZE = 20
 
 
-@numba.njit(cache=True)
-def _imu_kernel(
-    x: Array,
-    acc_ned: Array,
-    field_ned: Array,
-    noise: Array,
-    gyro_bias: Array,
-    accel_bias: Array,
+@numba.njit(cache=True, fastmath=False)
+def sensor_kernel(
+    ws: Array,
+    n_state: int,
+    o_tgt: int,
+    p: Array,
+    contact: bool,
+    c: Array,
+    buf: Array,
     gyro_range: float,
     accel_range: float,
-) -> Array:
-    """[gyro(3), specific force(3), mag(3)] in FRD: true value + bias + noise, clipped to range.
+    home_alt_msl_m: float,
+) -> None:
+    """One frame's IMU, magnetometer, barometer and true specific force.
 
-    Specific force f = R^T (a - g e_z) (level at rest: f_z = -g); mag = R^T B_earth."""
+    Reads the physics state ``ws[:n_state]`` and the motor targets ``ws[o_tgt:]`` (the simulator's
+    workspace) and the N(0, 1) draws ``buf[:N_IMU_DRAWS]`` (order gyro, accel, mag, baro,
+    temperature); writes ``buf[N_IMU_DRAWS:]`` (layout ``V_*``). The acceleration NED is the physics
+    derivative (zero while resting on the ground); specific force f = R^T (a - g e_z) (level at
+    rest: f_z = -g); mag = R^T B_earth; noise = sigma * draw; gyro and accelerometer are clipped
+    to their ranges. ``c``: constants (``C_*``)."""
+    x = ws[:n_state]
+    draws = buf[:N_IMU_DRAWS]
+    out = buf[N_IMU_DRAWS:]
+    ax = 0.0
+    ay = 0.0
+    az = 0.0
+    if not contact:
+        dx = np.empty(n_state)
+        derivative(x, ws[o_tgt : o_tgt + n_state - IDX_ROTOR], p, dx)
+        ax = dx[3]
+        ay = dx[4]
+        az = dx[5]
+    az = az - GRAVITY_M_S2
     qw, qx, qy, qz = x[IDX_QUAT], x[IDX_QUAT + 1], x[IDX_QUAT + 2], x[IDX_QUAT + 3]
     r00 = 1 - 2 * (qy * qy + qz * qz)
     r01 = 2 * (qx * qy - qw * qz)
@@ -102,20 +139,24 @@ def _imu_kernel(
     r20 = 2 * (qx * qz - qw * qy)
     r21 = 2 * (qy * qz + qw * qx)
     r22 = 1 - 2 * (qx * qx + qy * qy)
-    out = np.empty(9)
-    ax = acc_ned[0]
-    ay = acc_ned[1]
-    az = acc_ned[2] - GRAVITY_M_S2
-    bx, by, bz = field_ned[0], field_ned[1], field_ned[2]
+    bx, by, bz = c[C_FIELD], c[C_FIELD + 1], c[C_FIELD + 2]
     body_f = (r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az)
     body_b = (r00 * bx + r10 * by + r20 * bz, r01 * bx + r11 * by + r21 * bz, r02 * bx + r12 * by + r22 * bz)
+    sg = C_SIGMA
     for i in range(3):
-        g = x[IDX_OMEGA + i] + gyro_bias[i] + noise[i]
-        out[i] = min(max(g, -gyro_range), gyro_range)
-        a = body_f[i] + accel_bias[i] + noise[3 + i]
-        out[3 + i] = min(max(a, -accel_range), accel_range)
-        out[6 + i] = body_b[i] + noise[6 + i]
-    return out
+        g = x[IDX_OMEGA + i] + c[C_GYRO_BIAS + i] + c[sg + i] * draws[i]
+        out[V_GYRO + i] = min(max(g, -gyro_range), gyro_range)
+        a = body_f[i] + c[C_ACCEL_BIAS + i] + c[sg + 3 + i] * draws[3 + i]
+        out[V_ACCEL + i] = min(max(a, -accel_range), accel_range)
+        out[V_MAG + i] = body_b[i] + c[sg + 6 + i] * draws[6 + i]
+        out[V_TRUE_ACCEL + i] = body_f[i] + 0.0 + 0.0  # (as with zero bias and noise: -0.0 reads 0.0)
+    alt = home_alt_msl_m - x[IDX_POS + 2]
+    pres = isa_pressure_hpa(alt) + c[sg + 9] * draws[9]
+    out[V_BARO] = pres
+    out[V_BARO + 1] = isa_altitude_m(pres)
+    out[V_BARO + 2] = isa_temperature_degc(alt) + c[sg + 10] * draws[10]
+    for i in range(n_state):
+        out[V_STATE + i] = x[i]
 
 
 def _t3(a: Array) -> Vec3:
@@ -144,7 +185,11 @@ class Sensors:
             + [imu.mag_noise_gauss] * 3
             + [imu.baro_noise_hpa, imu.temperature_noise_degc]
         )
-        self._zeros11 = np.zeros(11)
+        self._consts = np.concatenate(
+            [self._earth_field, self._imu_sigma, self.gyro_bias_rad_s, self.accel_bias_m_s2]
+        )  # layout C_*
+        self._buf = np.zeros(0)  # draws then values (sensor_kernel), sized at the first frame
+        self._home_alt_m = cfg.home_alt_msl_m
         self._last_gyro: Vec3 = (0.0, 0.0, 0.0)
         self._last_accel: Vec3 = (0.0, 0.0, 0.0)
         self._last_mag: Vec3 = (0.0, 0.0, 0.0)
@@ -153,26 +198,32 @@ class Sensors:
         self._last_gps: GpsFix | None = None
         self.next_gps_us = 0
 
-    # ---- IMU ------------------------------------------------------------------------------
-    def imu(self, time_us: int, x: Array, accel_ned_m_s2: Array, faults: FaultState) -> ImuFrame:
-        """HIL_SENSOR content at ``time_us`` for state ``x`` and true acceleration NED."""
-        cfg = self._cfg
-        imu_cfg = cfg.imu
-        noise = self._imu_sigma * self._rng.standard_normal(11) if self._noise else self._zeros11
-        v = _imu_kernel(
-            x, accel_ned_m_s2, self._earth_field, noise, self.gyro_bias_rad_s, self.accel_bias_m_s2,
-            imu_cfg.gyro_range_rad_s, imu_cfg.accel_range_m_s2,
+    # ---- IMU + ground truth -------------------------------------------------------------
+    def frame(
+        self, time_us: int, ws: Array, n_state: int, o_tgt: int, p: Array, contact: bool, faults: FaultState
+    ) -> tuple[ImuFrame, GroundTruth]:
+        """HIL_SENSOR and HIL_STATE_QUATERNION content at ``time_us`` for the physics state
+        ``ws[:n_state]`` (the simulator's workspace; motor targets at ``o_tgt``, parameters ``p``,
+        ``contact``: what the acceleration depends on)."""
+        imu_cfg = self._cfg.imu
+        buf = self._buf
+        if buf.shape[0] != N_IMU_DRAWS + V_STATE + n_state:
+            buf = self._buf = np.zeros(N_IMU_DRAWS + V_STATE + n_state)
+        if self._noise:
+            self._rng.standard_normal(out=buf[:N_IMU_DRAWS])
+        sensor_kernel(
+            ws, n_state, o_tgt, p, contact, self._consts, buf, imu_cfg.gyro_range_rad_s, imu_cfg.accel_range_m_s2,
+            self._home_alt_m,
         )  # fmt: skip
-        alt = cfg.home_alt_msl_m - float(x[IDX_POS + 2])
-        pres = isa_pressure_hpa(alt) + float(noise[9])
-        baro = (pres, isa_altitude_m(pres), isa_temperature_degc(alt) + float(noise[10]))
-        gyro: Vec3 = (float(v[0]), float(v[1]), float(v[2]))
-        accel: Vec3 = (float(v[3]), float(v[4]), float(v[5]))
-        mag: Vec3 = (float(v[6]), float(v[7]), float(v[8]))
-        s = faults.sensors
+        f = buf.tolist()[N_IMU_DRAWS:]
+        gyro: Vec3 = (f[0], f[1], f[2])
+        accel: Vec3 = (f[3], f[4], f[5])
+        mag: Vec3 = (f[6], f[7], f[8])
+        baro = (f[9], f[10], f[11])
         if not faults.any_sensor_fault():
             fields = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_MAG | FIELDS_BARO
         else:
+            s = faults.sensors
             fields = 0
             gyro, ok = self._apply(s[FailureUnit.SENSOR_GYRO], gyro, self._last_gyro, imu_cfg.gyro_range_rad_s)
             fields |= FIELDS_GYRO if ok else 0
@@ -198,16 +249,21 @@ class Sensors:
             self._last_mag = mag
         if fields & FIELDS_BARO:
             self._last_baro = baro
-        return ImuFrame(
-            time_us=time_us,
-            accel_frd_m_s2=accel,
-            gyro_frd_rad_s=gyro,
-            mag_frd_gauss=mag,
-            abs_pressure_hpa=baro[0],
-            pressure_alt_m=baro[1],
-            temperature_degc=baro[2],
-            fields_updated=fields,
+        imu = ImuFrame(time_us, accel, gyro, mag, baro[0], baro[1], baro[2], fields)
+        pos: Vec3 = (f[15], f[16], f[17])
+        lat, lon, alt = self.geo.to_geodetic(*pos)
+        truth = GroundTruth(
+            time_us,
+            (f[21], f[22], f[23], f[24]),
+            (f[25], f[26], f[27]),
+            pos,
+            (f[18], f[19], f[20]),
+            (f[12], f[13], f[14]),
+            lat,
+            lon,
+            alt,
         )
+        return imu, truth
 
     def _apply(self, mode: FailureType, value: Vec3, last: Vec3, rng_range: float) -> tuple[Vec3, bool]:
         """Sensor fault on a 3-vector: (value to send, whether the field counts as updated)."""
@@ -278,21 +334,3 @@ class Sensors:
             )
         self._last_gps = fix
         return fix
-
-    # ---- ground truth ---------------------------------------------------------------------
-    def truth(self, time_us: int, x: Array, accel_ned_m_s2: Array) -> GroundTruth:
-        q = x[IDX_QUAT : IDX_QUAT + 4]
-        specific = _imu_kernel(x, accel_ned_m_s2, self._earth_field, self._zeros11, _ZERO3, _ZERO3, 1e300, 1e300)[3:6]
-        pos = x[IDX_POS : IDX_POS + 3]
-        lat, lon, alt = self.geo.to_geodetic(float(pos[0]), float(pos[1]), float(pos[2]))
-        return GroundTruth(
-            time_us=time_us,
-            quat_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            omega_frd_rad_s=_t3(x[IDX_OMEGA : IDX_OMEGA + 3]),
-            pos_ned_m=_t3(pos),
-            vel_ned_m_s=_t3(x[IDX_VEL : IDX_VEL + 3]),
-            accel_frd_m_s2=_t3(specific),
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_msl_m=alt,
-        )

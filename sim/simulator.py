@@ -11,14 +11,16 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
+import numpy.typing as npt
 
 from ftc_common.messages import ActuatorCommand, EscReading, GpsFix, GroundTruth, ImuFrame
 from ftc_common.vehicle import VehicleParams
 from sim import physics
-from sim.battery import Battery, BatteryReading
+from sim.battery import Battery, BatteryReading, abs_cubed_sum
 from sim.config import SimConfig
-from sim.environment import Wind
+from sim.environment import Wind, gust_step
 from sim.faults import FailureType, FailureUnit, FaultEvent, FaultState, ScheduledFault, apply_inject_failure
 from sim.physics import RigidBodyState
 from sim.sensors import Sensors
@@ -26,6 +28,115 @@ from sim.sensors import Sensors
 TOUCHDOWN_MIN_HEIGHT_M = 0.01  # a lift-off lower than this is not recorded as a new touchdown
 ESC_RNG_STREAM = 0xE5C  # the ESC noise generator is seeded with (seed, ESC_RNG_STREAM)
 RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
+
+Array = npt.NDArray[np.float64]
+
+# advance_kernel's running state (``st``, part of the workspace), kept between frames
+ST_CONTACT = 0  # 1.0 while on the ground
+ST_MIN_Z = 1  # lowest z (highest point) since the last lift-off [m]
+ST_TOUCHDOWN = 2  # 1.0: the last call stopped after the step that touched down
+ST_W3 = 3  # sum(|w_i|^3) of the rotor speeds after the last step [rad^3/s^3] (battery load)
+ST_COS_TILT = 4  # cos(tilt) after the last step
+ST_SIZE = 5
+
+
+@numba.njit(cache=True)
+def workspace_layout(n_rotors: int, n_steps: int) -> tuple[int, int, int, int, int, int, int, int, int, int]:
+    """Offsets into the simulator's flat float64 workspace (one array: a kernel argument costs
+    ~0.2 us of dispatch per array) and its size: (x, controls, motor targets, lambda, stuck (0/1),
+    stuck speed, contact figures ``physics.OUT_*``, ``ST_*``, gust draws (3 per step), size)."""
+    n = n_rotors
+    o_ctrl = physics.IDX_ROTOR + n
+    o_tgt = o_ctrl + n
+    o_lam = o_tgt + n
+    o_stuck = o_lam + n
+    o_wstuck = o_stuck + n
+    o_out = o_wstuck + n
+    o_st = o_out + physics.OUT_SIZE
+    o_draw = o_st + ST_SIZE
+    return 0, o_ctrl, o_tgt, o_lam, o_stuck, o_wstuck, o_out, o_st, o_draw, o_draw + 3 * n_steps
+
+
+@numba.njit(cache=True, fastmath=False)
+def advance_kernel(
+    ws: Array,
+    p: Array,
+    gust: Array,
+    n_rotors: int,
+    n_frame_steps: int,
+    n_steps: int,
+    first_step: int,
+    armed: bool,
+    gusty: bool,
+    dt: float,
+    w_min: float,
+    w_max: float,
+    gust_a: float,
+    gust_c: float,
+    mean_n: float,
+    mean_e: float,
+    mean_d: float,
+) -> int:
+    """Up to ``n_steps`` physics steps of ``dt`` [s] of a frame of ``n_frame_steps``, the first
+    being step ``first_step`` of the frame, in place on the workspace ``ws`` (:func:`workspace_layout`;
+    the state x has the layout ``physics.IDX_*``); returns the steps made (fewer when a step
+    ended in a touchdown: then ``ST_TOUCHDOWN`` is 1 and the contact figures are that step's).
+
+    The controls (normalised, clipped to [0, 1], NaN as 0) times ``w_max`` are the commanded
+    speeds; :func:`physics.motor_targets` makes them the tracked speeds (written to the
+    workspace) under the rotor faults. With ``gusty`` each step first moves the ``gust``
+    (:func:`environment.gust_step` with that step's 3 draws) and sets the wind NED in ``p`` to
+    ``mean + gust``."""
+    n = n_rotors
+    o_x, o_ctrl, o_tgt, o_lam, o_stuck, o_wstuck, o_out, o_st, o_draw, _ = workspace_layout(n, n_frame_steps)
+    ns = physics.IDX_ROTOR + n
+    x = ws[o_x : o_x + ns]
+    out = ws[o_out : o_out + physics.OUT_SIZE]
+    st = ws[o_st : o_st + ST_SIZE]
+    w_tgt = ws[o_tgt : o_tgt + n]
+    w_cmd = np.empty(n)
+    for i in range(n):
+        c = ws[o_ctrl + i]
+        if c == c:
+            c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
+        else:
+            c = 0.0
+        w_cmd[i] = c * w_max
+    tgt = physics.motor_targets(
+        w_cmd, armed, ws[o_lam : o_lam + n], ws[o_stuck : o_stuck + n], ws[o_wstuck : o_wstuck + n], w_min, w_max
+    )
+    for i in range(n):
+        w_tgt[i] = tgt[i]
+    k = np.empty((5, ns))
+    xn = np.empty(ns)
+    mean = (mean_n, mean_e, mean_d)
+    st[ST_TOUCHDOWN] = 0.0
+    done = n_steps
+    for j in range(n_steps):
+        if gusty:
+            d = o_draw + 3 * (first_step + j)
+            gust_step(gust, ws[d : d + 3], gust_a, gust_c)
+            for i in range(3):
+                p[physics.P_WIND + i] = mean[i] + gust[i]
+        was_contact = st[ST_CONTACT] > 0.5
+        physics.rk4_into(x, w_tgt, dt, p, k, xn)
+        physics.ground_contact(x, xn, out)
+        for i in range(ns):
+            x[i] = xn[i]
+        contact = out[physics.OUT_CONTACT] > 0.5
+        st[ST_CONTACT] = 1.0 if contact else 0.0
+        if not contact:
+            if x[2] < st[ST_MIN_Z]:
+                st[ST_MIN_Z] = x[2]
+        elif not was_contact:
+            st[ST_TOUCHDOWN] = 1.0
+            done = j + 1
+            break
+    st[ST_W3] = abs_cubed_sum(x[physics.IDX_ROTOR :])
+    qx = x[physics.IDX_QUAT + 1]
+    qy = x[physics.IDX_QUAT + 2]
+    st[ST_COS_TILT] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    return done
 
 
 @dataclass(frozen=True)
@@ -66,14 +177,20 @@ class Simulator:
         n = vehicle.n_rotors
         self._n = n
         self._p = physics.pack_params(vehicle, config.wind.mean_ned_m_s)
-        self._x = physics.initial_state(n)
+        (
+            self._o_x, self._o_ctrl, self._o_tgt, self._o_lam, self._o_stuck, self._o_wstuck,
+            self._o_out, self._o_st, self._o_draw, size,
+        ) = workspace_layout(n, self._substeps)  # fmt: skip
+        self._ns = physics.state_size(n)
+        self._ws = np.zeros(size)  # everything the frame kernels read and write (workspace_layout)
+        self._ws[self._o_x : self._o_x + self._ns] = physics.initial_state(n)
         self._contact = True  # starts landed
-        self._min_z_airborne = 0.0  # lowest z (highest point) since the last lift-off [m]
-        self._out = np.zeros(physics.OUT_SIZE)
-        self._w_target = np.zeros(n)
+        self._ws[self._o_st + ST_CONTACT] = 1.0
         self.faults = FaultState(n)
         self.sensors = Sensors(config, self.rng)
         self.wind = Wind(config.wind, self.rng)
+        self._gusty = self.wind.gusty
+        self._gust_a, self._gust_c = self.wind.coefficients(self._dt_s) if self._gusty else (0.0, 0.0)
         self.battery = Battery(
             vehicle.battery_capacity_mah, vehicle.battery_cells, vehicle.torque_coeff_n_m_s2, config.battery
         )
@@ -88,9 +205,20 @@ class Simulator:
         self.frames = 0
         self._cached: SensorFrame | None = None
         self._last_cmd: ActuatorCommand | None = None
+        self._sync_faults()
         self._apply_due_faults()
 
     # ---- state ----------------------------------------------------------------------------
+    @property
+    def _x(self) -> Array:
+        """The physics state (a view into the workspace, layout ``physics.IDX_*``)."""
+        return self._ws[self._o_x : self._o_x + self._ns]
+
+    @property
+    def _w_target(self) -> Array:
+        """The speeds the motors track [rad/s] (a view into the workspace)."""
+        return self._ws[self._o_tgt : self._o_tgt + self._n]
+
     @property
     def state(self) -> RigidBodyState:
         return RigidBodyState.from_array(self._x)
@@ -106,9 +234,14 @@ class Simulator:
 
     def set_state(self, s: RigidBodyState) -> None:
         """Place the vehicle (tests, scenarios starting in the air)."""
-        self._x = s.to_array()
-        self._contact = bool(self._x[physics.IDX_POS + 2] >= 0.0)
-        self._min_z_airborne = min(0.0, float(self._x[physics.IDX_POS + 2]))
+        x = s.to_array()
+        if x.shape[0] != self._ns:
+            raise ValueError(f"state for {x.shape[0] - physics.IDX_ROTOR} rotors, the vehicle has {self._n}")
+        self._ws[self._o_x : self._o_x + self._ns] = x
+        z = float(x[physics.IDX_POS + 2])
+        self._contact = z >= 0.0
+        self._ws[self._o_st + ST_CONTACT] = 1.0 if self._contact else 0.0
+        self._ws[self._o_st + ST_MIN_Z] = min(0.0, z)
         self._cached = None
 
     # ---- lockstep -------------------------------------------------------------------------
@@ -117,10 +250,8 @@ class Simulator:
         if self._cached is not None and self._cached.imu.time_us == self.time_us:
             return self._cached
         t = self.time_us
-        acc = physics.accel_ned(self._x, self._w_target, self._p, self._contact)
-        imu = self.sensors.imu(t, self._x, acc, self.faults)
-        gps = self.sensors.gps(t, self._x, self.faults)
-        truth = self.sensors.truth(t, self._x, acc)
+        imu, truth = self.sensors.frame(t, self._ws, self._ns, self._o_tgt, self._p, self._contact, self.faults)
+        gps = self.sensors.gps(t, self._x, self.faults) if t >= self.sensors.next_gps_us else None
         bat = None
         if t >= self._next_battery_us:
             bat = self.battery.reading(t)
@@ -152,51 +283,55 @@ class Simulator:
         """Step physics over one frame period with the given actuator command."""
         self._last_cmd = cmd
         n = self._n
-        w_min = self.vehicle.rotor_speed_min_rad_s
-        w_max = self.vehicle.rotor_speed_max_rad_s
-        ctrl = [0.0] * n
-        for i, c in enumerate(cmd.controls[:n]):
-            c = float(c)
-            ctrl[i] = (0.0 if c < 0.0 else 1.0 if c > 1.0 else c) if c == c else 0.0
-        w_cmd = np.array(ctrl) * w_max
-        n_events = -1
-        for _ in range(self._substeps):
+        ws = self._ws
+        c = cmd.controls
+        o = self._o_ctrl
+        if len(c) >= n:
+            ws[o : o + n] = c[:n]
+        else:
+            ws[o : o + n] = 0.0
+            ws[o : o + len(c)] = c
+        armed = bool(cmd.armed)
+        steps = self._substeps
+        gusty = self._gusty
+        if gusty:  # the gust draws of the frame's steps, in step order (as one draw per step)
+            self.wind.draw_into(ws[self._o_draw : self._o_draw + 3 * steps])
+        o_st = self._o_st
+        v = self.vehicle
+        mean = self.wind.mean_ned_m_s
+        done = 0
+        while done < steps:
             if self._schedule and self._schedule[0].onset_us <= self.time_us:
                 self._apply_due_faults()
-            if n_events != len(self.fault_events):  # (re)compute targets after a fault change
-                n_events = len(self.fault_events)
-                f = self.faults
-                self._w_target = physics.motor_targets(
-                    w_cmd, cmd.armed, f.lam, f.stuck, f.stuck_speed_rad_s, w_min, w_max
-                )
-            if self.wind.gusty:
-                self.wind.advance(self._dt_s)
-                self._p[physics.P_WIND : physics.P_WIND + 3] = self.wind.velocity_ned_m_s()
-            was_contact = self._contact
-            self._x = physics.step_ground(self._x, self._w_target, self._dt_s, self._p, self._out)
-            self._contact = bool(self._out[physics.OUT_CONTACT] > 0.5)
-            self.time_us += self._dt_us
-            if not self._contact:
-                z = self._x[2]
-                if z < self._min_z_airborne:
-                    self._min_z_airborne = z
-            elif not was_contact:
+            k = steps - done
+            if self._schedule:  # stop at the step a scheduled fault starts before
+                k = min(k, -(-(self._schedule[0].onset_us - self.time_us) // self._dt_us))
+            made = advance_kernel(
+                ws, self._p, self.wind.gust_ned_m_s, n, steps, k, done, armed, gusty, self._dt_s,
+                v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s, self._gust_a, self._gust_c,
+                mean[0], mean[1], mean[2],
+            )  # fmt: skip
+            self.time_us += made * self._dt_us
+            done += made
+            if ws[o_st + ST_TOUCHDOWN] > 0.5:
                 self._touchdown()
-        self.battery.update(self._x[physics.IDX_ROTOR :], self.frame_period_us * 1e-6)
-        qx = float(self._x[physics.IDX_QUAT + 1])
-        qy = float(self._x[physics.IDX_QUAT + 2])
-        cos_tilt = max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy)))
-        self.max_tilt_deg = max(self.max_tilt_deg, math.degrees(math.acos(cos_tilt)))
+        self._contact = bool(ws[o_st + ST_CONTACT] > 0.5)
+        self.battery.update_w3(float(ws[o_st + ST_W3]), self.frame_period_us * 1e-6)
+        cos_tilt = float(ws[o_st + ST_COS_TILT])
+        tilt = math.degrees(math.acos(-1.0 if cos_tilt < -1.0 else 1.0 if cos_tilt > 1.0 else cos_tilt))
+        if tilt > self.max_tilt_deg:
+            self.max_tilt_deg = tilt
         self.frames += 1
 
     def _touchdown(self) -> None:
-        vz = float(self._out[physics.OUT_VZ])
-        vh = float(self._out[physics.OUT_VH])
-        tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(self._out[physics.OUT_COS_TILT])))))
+        o = self._o_out
+        vz = float(self._ws[o + physics.OUT_VZ])
+        vh = float(self._ws[o + physics.OUT_VH])
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(self._ws[o + physics.OUT_COS_TILT])))))
         speed = math.hypot(vz, vh)
         crash = speed > self.config.crash_speed_m_s or tilt > self.config.crash_tilt_deg
-        hop = -self._min_z_airborne
-        self._min_z_airborne = 0.0
+        hop = -float(self._ws[self._o_st + ST_MIN_Z])
+        self._ws[self._o_st + ST_MIN_Z] = 0.0
         if hop < TOUCHDOWN_MIN_HEIGHT_M and not crash:
             return  # grazing the ground (thrust ~ weight on the pad): not a new touchdown
         self.touchdowns.append(Touchdown(self.time_us, vz, vh, tilt, crash))
@@ -214,7 +349,15 @@ class Simulator:
         )
         if result == 0:
             self.fault_events.append(FaultEvent(self.time_us, source, what))
+            self._sync_faults()
         return result
+
+    def _sync_faults(self) -> None:
+        """Copy the rotor faults into the workspace (after every accepted change)."""
+        n, ws, f = self._n, self._ws, self.faults
+        ws[self._o_lam : self._o_lam + n] = f.lam
+        ws[self._o_stuck : self._o_stuck + n] = f.stuck
+        ws[self._o_wstuck : self._o_wstuck + n] = f.stuck_speed_rad_s
 
     def inject(self, unit: float, ftype: float, instance: float, bitmask: float, value: float) -> int:
         """MAV_CMD_INJECT_FAILURE (p1 unit, p2 type, p3 instance, p4 bitmask, p5 value) now;

@@ -1,0 +1,240 @@
+"""The simulator's own per-frame cost (``sim.simulator.Simulator``), its profile, and a flight trace.
+
+Run: ``python bench/sim_frame.py [--vehicle eth] [--seconds 10] [--trace-out f.npz | --trace-in f.npz]``.
+
+1. The actuator commands of an in-process hovering pair (``gcs_tools.inprocess.InProcessPair``,
+   seed 1) are recorded for ``--seconds`` of simulated time, with the simulator's state at the start.
+   The simulator alone then replays them from a copy of that state (the same flight: the autopilot
+   is left out), ``--repeat`` times: wall microseconds per 4 ms frame for ``sensor_frame()``,
+   ``advance()`` and both, without gusts and with 0.5 m/s gusts (the gusts change the flight a
+   little; the commands stay the recorded ones). The autopilot's share is what the in-process pair
+   adds (``bench/lockstep_rtf.py``).
+2. The MAVLink cost the UDP server adds per frame: encoding a frame's messages
+   (``SimServer.send_frame`` without the socket) and decoding one HIL_ACTUATOR_CONTROLS.
+3. A cProfile of the replay (top functions by own time).
+4. ``--trace-out``: an in-process flight (take-off to 10 m, hold, rotor 1 off at 11 s scheduled in
+   the simulator, 0.5 m/s gusts, 6 s watched) stored per frame (physics state, IMU frame, command);
+   ``--trace-in``: the same flight compared with a stored one (largest difference per record; 0 when
+   the code change kept the flight bit-identical).
+
+Wall time is ``time.perf_counter`` here (a benchmark edge). Figures measured on a loaded machine
+are inflated: compare ratios from one run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import cProfile
+import os
+import pstats
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+from ftc_common.messages import ActuatorCommand  # noqa: E402
+from gcs_tools.inprocess import InProcessPair  # noqa: E402
+from sim.config import SimConfig, WindConfig  # noqa: E402
+from sim.faults import FailureType, FailureUnit, ScheduledFault  # noqa: E402
+from sim.server import SimServer  # noqa: E402
+from sim.simulator import Simulator  # noqa: E402
+
+
+def record(vehicle: str, seconds: float, cfg: SimConfig) -> tuple[Simulator, list[ActuatorCommand]]:
+    """(a copy of the simulator hovering at 3 m, the commands the autopilot gave it next)."""
+    pair = InProcessPair(vehicle, seed=1, sim_config=cfg, log=False)
+    if not pair.arm_and_takeoff(3.0):
+        raise RuntimeError("the in-process pair did not take off")
+    start = copy.deepcopy(pair.sim)
+    cmds: list[ActuatorCommand] = []
+    n = round(seconds * 1e6 / pair.sim.frame_period_us)
+    for _ in range(n):
+        fr = pair.sim.sensor_frame()
+        cmd = pair.ap.on_frame(fr.imu, fr.gps, fr.truth, None, fr.esc)
+        cmds.append(cmd)
+        pair.sim.advance(cmd)
+    return start, cmds
+
+
+def replay(start: Simulator, cmds: list[ActuatorCommand]) -> tuple[float, float, float]:
+    """(us per frame in sensor_frame, in advance, whole loop) replaying ``cmds`` on a copy."""
+    sim = copy.deepcopy(start)
+    clock = time.perf_counter_ns
+    t_sense = t_adv = 0
+    t0 = clock()
+    for cmd in cmds:
+        a = clock()
+        sim.sensor_frame()
+        b = clock()
+        sim.advance(cmd)
+        c = clock()
+        t_sense += b - a
+        t_adv += c - b
+    total = clock() - t0
+    n = len(cmds)
+    return t_sense / n * 1e-3, t_adv / n * 1e-3, total / n * 1e-3
+
+
+def plain_replay(start: Simulator, cmds: list[ActuatorCommand]) -> tuple[float, float]:
+    """(wall us, thread CPU us) per frame of the bare loop (no per-call timers; the CPU time is
+    inflated far less than the wall time by a loaded machine)."""
+    sim = copy.deepcopy(start)
+    t0 = time.perf_counter()
+    c0 = time.thread_time()
+    for cmd in cmds:
+        sim.sensor_frame()
+        sim.advance(cmd)
+    c1 = time.thread_time()
+    return (time.perf_counter() - t0) / len(cmds) * 1e6, (c1 - c0) / len(cmds) * 1e6
+
+
+def codec_us(start: Simulator, cmds: list[ActuatorCommand]) -> tuple[float, float]:
+    """(us per frame to encode the server's datagram, us to decode one HIL_ACTUATOR_CONTROLS)."""
+    sim = copy.deepcopy(start)
+    server = SimServer(sim, 0, speed=0.0, host="127.0.0.1", truth_period_us=20_000)
+    try:
+        frames = []
+        for cmd in cmds:
+            frames.append(sim.sensor_frame())
+            sim.advance(cmd)
+        flags = [server._due_flags(f.imu.time_us) for f in frames]
+        server.peer = None  # _flush() drops the bytes: the socket is left out
+        t0 = time.perf_counter()
+        for f, (hb, truth) in zip(frames, flags, strict=True):
+            server.send_frame(f, hb, truth)
+        enc = (time.perf_counter() - t0) / len(frames) * 1e6
+        ap = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        pkts = []
+        for cmd in cmds:
+            m = ap.hil_actuator_controls_encode(cmd.time_us, [*cmd.controls] + [0.0] * 12, 129, 1)
+            pkts.append(bytes(m.pack(ap)))
+        t0 = time.perf_counter()
+        for p in pkts:
+            for m in server._parse(p):
+                server._awaited_us = m.time_usec
+                server._cmd = None
+                server._handle(m, ("127.0.0.1", 1))
+        dec = (time.perf_counter() - t0) / len(pkts) * 1e6
+    finally:
+        server.close()
+    return enc, dec
+
+
+def profile(start: Simulator, cmds: list[ActuatorCommand], top: int) -> list[tuple[str, float, int]]:
+    sim = copy.deepcopy(start)
+    prof = cProfile.Profile()
+    prof.enable()
+    for cmd in cmds:
+        sim.sensor_frame()
+        sim.advance(cmd)
+    prof.disable()
+    st = pstats.Stats(prof)
+    rows = []
+    raw = st.stats  # type: ignore[attr-defined]
+    for (fn, line, func), (_cc, nc, tt, _ct, _callers) in raw.items():
+        short = fn.replace(os.sep, "/").split("/")[-2:]
+        rows.append((f"{'/'.join(short)}:{line} {func}", tt / len(cmds) * 1e6, nc))
+    rows.sort(key=lambda r: -r[1])
+    return rows[:top]
+
+
+def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
+    """Take-off to 10 m, hold, rotor 1 off at 11 s (scheduled), gusts 0.5 m/s, 6 s watched."""
+    cfg = SimConfig(
+        wind=WindConfig(gust_std_m_s=0.5),
+        faults=(ScheduledFault(11.0, FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1),),
+    )
+    pair = InProcessPair(vehicle, seed=3, sim_config=cfg, log=False)
+    if not pair.arm_and_takeoff(10.0):
+        raise RuntimeError("the in-process pair did not take off")
+    xs, imus, trs, cmds = [], [], [], []
+    end = 17.0
+    while pair.t_s < end:
+        fr = pair.sim.sensor_frame()
+        i = fr.imu
+        imus.append(
+            (
+                *i.accel_frd_m_s2, *i.gyro_frd_rad_s, *i.mag_frd_gauss,
+                i.abs_pressure_hpa, i.pressure_alt_m, i.temperature_degc, i.fields_updated,
+            )
+        )  # fmt: skip
+        t = fr.truth
+        trs.append((*t.quat_wxyz, *t.pos_ned_m, *t.vel_ned_m_s, *t.accel_frd_m_s2, t.lat_deg, t.lon_deg))
+        pair.step()
+        xs.append(pair.sim.state_array)
+        cmds.append(pair.ap.speed_cmd)
+    return {
+        "x": np.array(xs),
+        "imu": np.array(imus),
+        "truth": np.array(trs),
+        "cmd": np.array(cmds, dtype=float),
+        "summary_t": np.array([e.time_us for e in pair.sim.fault_events], dtype=float),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--vehicle", default="eth")
+    ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds replayed")
+    ap.add_argument("--repeat", type=int, default=3, help="replays per row (the best is printed)")
+    ap.add_argument("--top", type=int, default=15, help="profile rows")
+    ap.add_argument("--trace-out", type=Path, default=None, help="store the trace flight here (.npz)")
+    ap.add_argument("--trace-in", type=Path, default=None, help="compare the trace flight with this one (.npz)")
+    args = ap.parse_args(argv)
+    load = os.getloadavg()
+    print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min)")
+
+    print(f"== the simulator alone, replaying {args.seconds:g} s of hover commands (best of {args.repeat}) ==")
+    print(
+        f"{'case':<24} {'sensor_frame us':>16} {'advance us':>11} {'frame us':>9} {'bare us':>8} "
+        f"{'bare CPU us':>12} {'RTF':>6}"
+    )
+    cases = {"hover, no gusts": SimConfig(), "hover, gusts 0.5 m/s": SimConfig(wind=WindConfig(gust_std_m_s=0.5))}
+    recorded = {}
+    for name, cfg in cases.items():
+        start, cmds = record(args.vehicle, args.seconds, cfg)
+        recorded[name] = (start, cmds)
+        best = min((replay(start, cmds) for _ in range(args.repeat)), key=lambda r: r[2])
+        runs = [plain_replay(start, cmds) for _ in range(args.repeat)]
+        bare = min(r[0] for r in runs)
+        cpu = min(r[1] for r in runs)
+        rtf = start.frame_period_us / bare
+        print(f"{name:<24} {best[0]:>16.1f} {best[1]:>11.1f} {best[2]:>9.1f} {bare:>8.1f} {cpu:>12.1f} {rtf:>5.0f}x")
+
+    start, cmds = recorded["hover, no gusts"]
+    enc, dec = codec_us(start, cmds)
+    print("\n== what the UDP server adds per frame (no socket) ==")
+    print(f"  encode the frame's datagram (HIL_SENSOR, GPS/truth/ESC when due): {enc:6.1f} us")
+    print(f"  decode + handle one HIL_ACTUATOR_CONTROLS:                         {dec:6.1f} us")
+
+    print("\n== profile of the replay (hover, no gusts; own time per frame) ==")
+    for fn, us, nc in profile(start, cmds, args.top):
+        print(f"  {fn:<70} {us:7.2f} us {nc:>8} calls")
+
+    if args.trace_out is not None or args.trace_in is not None:
+        print("\n== trace flight (take-off, hold at 10 m, rotor 1 off at 11 s, gusts 0.5 m/s, to 17 s) ==")
+        tr = trace_flight(args.vehicle)
+        print(f"  {len(tr['x'])} frames, fault events at {tr['summary_t'] * 1e-6} s")
+        if args.trace_out is not None:
+            np.savez(args.trace_out, **tr)  # type: ignore[arg-type]
+            print(f"  stored in {args.trace_out}")
+        if args.trace_in is not None:
+            base = np.load(args.trace_in)
+            for k in tr:
+                a, b = tr[k], base[k]
+                if a.shape != b.shape:
+                    print(f"  {k:<10} shapes differ: {a.shape} vs {b.shape}")
+                    continue
+                d = float(np.max(np.abs(a - b))) if a.size else 0.0
+                print(f"  {k:<10} largest difference {d:.3g} ({'identical' if np.array_equal(a, b) else 'differs'})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
