@@ -12,14 +12,17 @@ from __future__ import annotations
 import os
 import select
 import socket
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from autopilot.interfaces import BatteryState  # noqa: E402
-from ftc_common.esc_messages import MSG_ID_ESC_STATUS  # noqa: E402  (registers the decoder)
+from ftc_common.esc_messages import MSG_ID_ESC_STATUS, MAVLink_esc_status_message  # noqa: E402  (registers it)
+from ftc_common.hil_codec import MessageCodec, Unpacked, field_index, message_values  # noqa: E402
 from ftc_common.mavframe import decode_datagram  # noqa: E402
 from ftc_common.messages import ActuatorCommand, EscReading, GpsFix, GroundTruth, ImuFrame  # noqa: E402
 
@@ -30,6 +33,23 @@ MSG_BATTERY_STATUS = 147
 MSG_COMMAND_ACK = 77
 MSG_HEARTBEAT = 0
 MAV_STATE_STANDBY = 3  # a simulator HEARTBEAT with this system_status: its clock is held (test control)
+MSG_HIL_ACTUATOR_CONTROLS = 93
+# the hot messages, unpacked and packed by the fast codec (pymavlink's layout, ftc_common.hil_codec)
+HOT_MESSAGES = (
+    mavlink2.MAVLink_hil_sensor_message,
+    mavlink2.MAVLink_hil_gps_message,
+    mavlink2.MAVLink_hil_state_quaternion_message,
+    MAVLink_esc_status_message,
+    mavlink2.MAVLink_hil_actuator_controls_message,
+)
+_S = field_index(mavlink2.MAVLink_hil_sensor_message)
+_G = field_index(mavlink2.MAVLink_hil_gps_message)
+_Q = field_index(mavlink2.MAVLink_hil_state_quaternion_message)
+_E = field_index(MAVLink_esc_status_message)
+_A = field_index(mavlink2.MAVLink_hil_actuator_controls_message)
+_S_TIME, _S_XACC, _S_XGYRO, _S_XMAG = _S["time_usec"], _S["xacc"], _S["xgyro"], _S["xmag"]
+_S_PRES, _S_ALT, _S_TEMP, _S_FIELDS = _S["abs_pressure"], _S["pressure_alt"], _S["temperature"], _S["fields_updated"]
+_A_LEN = max(_A.values()) + 1
 
 
 @dataclass
@@ -59,51 +79,64 @@ class _Pending:
     gps: GpsFix | None = None
     truth: GroundTruth | None = None
     battery: BatteryState | None = None
-    esc: list[mavlink2.MAVLink_message] = field(default_factory=list)
+    esc: list[Sequence[Any]] = field(default_factory=list)  # ESC_STATUS values
+
+
+def imu_from_values(v: Sequence[Any]) -> ImuFrame:
+    """The IMU frame in HIL_SENSOR values (flat, fieldnames order: :mod:`ftc_common.hil_codec`)."""
+    a, g, m = _S_XACC, _S_XGYRO, _S_XMAG
+    return ImuFrame(
+        int(v[_S_TIME]),
+        (v[a], v[a + 1], v[a + 2]),
+        (v[g], v[g + 1], v[g + 2]),
+        (v[m], v[m + 1], v[m + 2]),
+        v[_S_PRES],
+        v[_S_ALT],
+        v[_S_TEMP],
+        int(v[_S_FIELDS]),
+    )
 
 
 def imu_from_msg(m: mavlink2.MAVLink_hil_sensor_message) -> ImuFrame:
-    return ImuFrame(
-        time_us=int(m.time_usec),
-        accel_frd_m_s2=(m.xacc, m.yacc, m.zacc),
-        gyro_frd_rad_s=(m.xgyro, m.ygyro, m.zgyro),
-        mag_frd_gauss=(m.xmag, m.ymag, m.zmag),
-        abs_pressure_hpa=m.abs_pressure,
-        pressure_alt_m=m.pressure_alt,
-        temperature_degc=m.temperature,
-        fields_updated=int(m.fields_updated),
+    return imu_from_values(message_values(m))
+
+
+def gps_from_values(v: Sequence[Any]) -> GpsFix:
+    """The fix in HIL_GPS values (flat, fieldnames order)."""
+    return GpsFix(
+        time_us=int(v[_G["time_usec"]]),
+        lat_deg=v[_G["lat"]] * 1e-7,
+        lon_deg=v[_G["lon"]] * 1e-7,
+        alt_msl_m=v[_G["alt"]] * 1e-3,
+        vel_ned_m_s=(v[_G["vn"]] * 0.01, v[_G["ve"]] * 0.01, v[_G["vd"]] * 0.01),
+        eph_m=v[_G["eph"]] * 0.01,
+        epv_m=v[_G["epv"]] * 0.01,
+        fix_type=int(v[_G["fix_type"]]),
+        satellites_visible=int(v[_G["satellites_visible"]]),
     )
 
 
 def gps_from_msg(m: mavlink2.MAVLink_hil_gps_message) -> GpsFix:
-    return GpsFix(
-        time_us=int(m.time_usec),
-        lat_deg=m.lat * 1e-7,
-        lon_deg=m.lon * 1e-7,
-        alt_msl_m=m.alt * 1e-3,
-        vel_ned_m_s=(m.vn * 0.01, m.ve * 0.01, m.vd * 0.01),
-        eph_m=m.eph * 0.01,
-        epv_m=m.epv * 0.01,
-        fix_type=int(m.fix_type),
-        satellites_visible=int(m.satellites_visible),
-    )
+    return gps_from_values(message_values(m))
 
 
-def esc_from_msgs(msgs: list[mavlink2.MAVLink_message]) -> EscReading:
-    """One :class:`EscReading` from the frame's ESC_STATUS messages (4 ESCs each, ``index`` =
+def esc_from_values(msgs: list[Sequence[Any]]) -> EscReading:
+    """One :class:`EscReading` from the frame's ESC_STATUS values (4 ESCs each, ``index`` =
     the first; ESCs past the last reported one are left out)."""
     rpm: dict[int, float] = {}
     amps: dict[int, float] = {}
-    for m in msgs:
+    i_rpm, i_cur = _E["rpm"], _E["current"]
+    for v in msgs:
+        first = int(v[_E["index"]])
         for k in range(4):
-            rpm[int(m.index) + k] = float(m.rpm[k])
-            amps[int(m.index) + k] = float(m.current[k])
+            rpm[first + k] = float(v[i_rpm + k])
+            amps[first + k] = float(v[i_cur + k])
     n = max(rpm) + 1
     return EscReading(
-        int(msgs[-1].time_usec),
+        int(msgs[-1][_E["time_usec"]]),
         tuple(rpm.get(i, 0.0) for i in range(n)),
         tuple(amps.get(i, 0.0) for i in range(n)),
-        float(msgs[0].voltage[0]),
+        float(msgs[0][_E["voltage"]]),
     )
 
 
@@ -111,39 +144,45 @@ class _LazyTruth(GroundTruth):
     """A :class:`GroundTruth` converted from its HIL_STATE_QUATERNION only when a field is first
     read (most frames nobody reads the truth: it is relayed at a few tens of Hz at most)."""
 
-    def __init__(self, msg: mavlink2.MAVLink_hil_state_quaternion_message, home: tuple[float, float, float] | None):
-        object.__setattr__(self, "_msg", msg)
+    def __init__(self, values: Sequence[Any], home: tuple[float, float, float] | None):
+        object.__setattr__(self, "_values", values)
         object.__setattr__(self, "_home", home)
 
     def __getattr__(self, name: str) -> object:
         if name.startswith("_"):
             raise AttributeError(name)
-        full = truth_from_msg(self.__dict__["_msg"], self.__dict__["_home"])
+        full = truth_from_values(self.__dict__["_values"], self.__dict__["_home"])
         for f in GroundTruth.__dataclass_fields__:
             object.__setattr__(self, f, getattr(full, f))
         return getattr(full, name)
 
 
-def truth_from_msg(
-    m: mavlink2.MAVLink_hil_state_quaternion_message, home: tuple[float, float, float] | None
-) -> GroundTruth:
+def truth_from_values(v: Sequence[Any], home: tuple[float, float, float] | None) -> GroundTruth:
+    """The ground truth in HIL_STATE_QUATERNION values (flat, fieldnames order), positions
+    relative to ``home`` (lat, lon deg, alt MSL m; the default home when None)."""
     from ftc_common.geo import HOME_ALT_MSL_M, HOME_LAT_DEG, HOME_LON_DEG, geodetic_to_ned
 
-    lat, lon, alt = m.lat * 1e-7, m.lon * 1e-7, m.alt * 1e-3
+    lat, lon, alt = v[_Q["lat"]] * 1e-7, v[_Q["lon"]] * 1e-7, v[_Q["alt"]] * 1e-3
     h = home or (HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_MSL_M)
-    q = m.attitude_quaternion
+    q = _Q["attitude_quaternion"]
     g = 9.80665e-3
     return GroundTruth(
-        time_us=int(m.time_usec),
-        quat_wxyz=(q[0], q[1], q[2], q[3]),
-        omega_frd_rad_s=(m.rollspeed, m.pitchspeed, m.yawspeed),
+        time_us=int(v[_Q["time_usec"]]),
+        quat_wxyz=(v[q], v[q + 1], v[q + 2], v[q + 3]),
+        omega_frd_rad_s=(v[_Q["rollspeed"]], v[_Q["pitchspeed"]], v[_Q["yawspeed"]]),
         pos_ned_m=geodetic_to_ned(lat, lon, alt, h[0], h[1], h[2]),
-        vel_ned_m_s=(m.vx * 0.01, m.vy * 0.01, m.vz * 0.01),
-        accel_frd_m_s2=(m.xacc * g, m.yacc * g, m.zacc * g),
+        vel_ned_m_s=(v[_Q["vx"]] * 0.01, v[_Q["vy"]] * 0.01, v[_Q["vz"]] * 0.01),
+        accel_frd_m_s2=(v[_Q["xacc"]] * g, v[_Q["yacc"]] * g, v[_Q["zacc"]] * g),
         lat_deg=lat,
         lon_deg=lon,
         alt_msl_m=alt,
     )
+
+
+def truth_from_msg(
+    m: mavlink2.MAVLink_hil_state_quaternion_message, home: tuple[float, float, float] | None
+) -> GroundTruth:
+    return truth_from_values(message_values(m), home)
 
 
 class SimLink:
@@ -156,19 +195,22 @@ class SimLink:
         self.sock.setblocking(False)
         self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         self.mav.robust_parsing = True
+        self.codec = MessageCodec(self.mav, HOT_MESSAGES)
         self.stats = SimLinkStats()
         self._pending = _Pending()
         self._acks: list[tuple[int, int]] = []  # (command, result) answers to forwarded commands
         self.held = False  # the simulator said its clock is held (until its next frame)
         self.home: tuple[float, float, float] | None = None
         self.raw_hook: list[bytes] | None = None
-        self._act = mavlink2.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 1)
+        self._act_values: list[Any] = [0] * _A_LEN  # HIL_ACTUATOR_CONTROLS values, refilled
+        self._act_values[_A["flags"]] = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 
     def fileno(self) -> int:
         return self.sock.fileno()
 
     def _send(self, msg: mavlink2.MAVLink_message) -> None:
         buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
         try:
             self.sock.sendto(buf, self.addr)
             self.stats.tx_packets += 1
@@ -180,12 +222,18 @@ class SimLink:
         self._send(mavlink2.MAVLink_heartbeat_message(2, 12, 0, 0, 0, 3))
 
     def send_actuators(self, cmd: ActuatorCommand) -> None:
-        controls = list(cmd.controls)[:16] + [0.0] * (16 - min(16, len(cmd.controls)))
-        m = self._act  # one message object, refilled (pack() only reads the fields)
-        m.time_usec = cmd.time_us
-        m.controls = controls
-        m.mode = (1 | 128) if cmd.armed else 0
-        self._send(m)
+        v = self._act_values
+        c = _A["controls"]
+        n = min(16, len(cmd.controls))
+        v[c : c + 16] = [*cmd.controls[:n], *[0.0] * (16 - n)]
+        v[_A["time_usec"]] = cmd.time_us
+        v[_A["mode"]] = (1 | 128) if cmd.armed else 0
+        buf = self.codec.encode(MSG_HIL_ACTUATOR_CONTROLS, v)
+        try:
+            self.sock.sendto(buf, self.addr)
+            self.stats.tx_packets += 1
+        except OSError:
+            pass
 
     def send_command(self, command: int, params: tuple[float, ...]) -> None:
         p = list(params) + [0.0] * (7 - len(params))
@@ -209,7 +257,7 @@ class SimLink:
                 return None
             self.stats.rx_packets += 1
             try:
-                msgs = decode_datagram(self.mav, data)
+                msgs = decode_datagram(self.mav, data, self.codec)
             except Exception:
                 self.stats.rx_bad += 1
                 continue
@@ -220,22 +268,29 @@ class SimLink:
                     self.stats.rx_bad += 1
                     continue
                 p = self._pending
-                if mid == MSG_HIL_SENSOR:
-                    self.held = False
-                    esc = esc_from_msgs(p.esc) if p.esc else None
-                    frame = SimFrame(imu_from_msg(m), p.gps, p.truth, p.battery, esc)
-                    self._pending = _Pending()
-                    self.stats.frames += 1
-                elif mid == MSG_HIL_GPS:
-                    p.gps = gps_from_msg(m)
-                elif mid == MSG_HIL_STATE_QUATERNION:
-                    p.truth = _LazyTruth(m, self.home)
-                elif mid == MSG_BATTERY_STATUS:
+                if mid in self.codec.layouts:
+                    # a hot message: its values (fast codec; pymavlink's object on a signing link)
+                    v = m.values if type(m) is Unpacked else message_values(m)
+                    if mid == MSG_HIL_SENSOR:
+                        self.held = False
+                        esc = esc_from_values(p.esc) if p.esc else None
+                        frame = SimFrame(imu_from_values(v), p.gps, p.truth, p.battery, esc)
+                        self._pending = _Pending()
+                        self.stats.frames += 1
+                    elif mid == MSG_HIL_GPS:
+                        p.gps = gps_from_values(v)
+                    elif mid == MSG_HIL_STATE_QUATERNION:
+                        p.truth = _LazyTruth(v, self.home)
+                    elif mid == MSG_ID_ESC_STATUS:
+                        p.esc.append(v)
+                    else:
+                        self.stats.rx_unexpected += 1
+                    continue
+                assert not isinstance(m, Unpacked)
+                if mid == MSG_BATTERY_STATUS:
                     volts = m.voltages[0] * 1e-3 if m.voltages[0] not in (65535, -1) else float("nan")
                     rem = m.battery_remaining / 100.0 if m.battery_remaining >= 0 else -1.0
                     p.battery = BatteryState(volts, m.current_battery * 0.01, rem, float(m.current_consumed))
-                elif mid == MSG_ID_ESC_STATUS:
-                    p.esc.append(m)
                 elif mid == MSG_COMMAND_ACK:
                     self._acks.append((int(m.command), int(m.result)))
                 elif mid == MSG_HEARTBEAT:

@@ -13,7 +13,8 @@ Run: ``python bench/sim_frame.py [--vehicle eth] [--seconds 10] [--trace-out f.n
    (``SimServer.send_frame`` without the socket) and decoding one HIL_ACTUATOR_CONTROLS.
 3. A cProfile of the replay (top functions by own time).
 4. ``--trace-out``: an in-process flight (take-off to 10 m, hold, rotor 1 off at 11 s scheduled in
-   the simulator, 0.5 m/s gusts, 6 s watched) stored per frame (physics state, IMU frame, command);
+   the simulator, 0.5 m/s gusts, landing commanded at 17 s, to 30 s) stored per frame (physics state,
+   IMU frame, command);
    ``--trace-in``: the same flight compared with a stored one (largest difference per record; 0 when
    the code change kept the flight bit-identical).
 
@@ -115,11 +116,12 @@ def codec_us(start: Simulator, cmds: list[ActuatorCommand]) -> tuple[float, floa
             m = ap.hil_actuator_controls_encode(cmd.time_us, [*cmd.controls] + [0.0] * 12, 129, 1)
             pkts.append(bytes(m.pack(ap)))
         t0 = time.perf_counter()
-        for p in pkts:
+        for cmd, p in zip(cmds, pkts, strict=True):
+            server._awaited_us = cmd.time_us
+            server._cmd = None
             for m in server._parse(p):
-                server._awaited_us = m.time_usec
-                server._cmd = None
                 server._handle(m, ("127.0.0.1", 1))
+            assert server._cmd is not None
         dec = (time.perf_counter() - t0) / len(pkts) * 1e6
     finally:
         server.close()
@@ -145,7 +147,7 @@ def profile(start: Simulator, cmds: list[ActuatorCommand], top: int) -> list[tup
 
 
 def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
-    """Take-off to 10 m, hold, rotor 1 off at 11 s (scheduled), gusts 0.5 m/s, 6 s watched."""
+    """Take-off to 10 m, hold, rotor 1 off at 11 s (scheduled), gusts 0.5 m/s, land at 17 s, to 30 s."""
     cfg = SimConfig(
         wind=WindConfig(gust_std_m_s=0.5),
         faults=(ScheduledFault(11.0, FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1),),
@@ -154,8 +156,10 @@ def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
     if not pair.arm_and_takeoff(10.0):
         raise RuntimeError("the in-process pair did not take off")
     xs, imus, trs, cmds = [], [], [], []
-    end = 17.0
+    end = 30.0
     while pair.t_s < end:
+        if abs(pair.t_s - 17.0) < 1e-9:
+            pair.command(21)  # MAV_CMD_NAV_LAND: the touchdown
         fr = pair.sim.sensor_frame()
         i = fr.imu
         imus.append(
@@ -175,6 +179,15 @@ def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
         "truth": np.array(trs),
         "cmd": np.array(cmds, dtype=float),
         "summary_t": np.array([e.time_us for e in pair.sim.fault_events], dtype=float),
+        "summary": np.array(
+            [
+                pair.sim.max_tilt_deg,
+                pair.sim.battery.consumed_mah,
+                pair.sim.battery.voltage_v,
+                len(pair.sim.touchdowns),
+                pair.sim.frames,
+            ]
+        ),
     }
 
 
@@ -218,9 +231,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {fn:<70} {us:7.2f} us {nc:>8} calls")
 
     if args.trace_out is not None or args.trace_in is not None:
-        print("\n== trace flight (take-off, hold at 10 m, rotor 1 off at 11 s, gusts 0.5 m/s, to 17 s) ==")
+        print("\n== trace flight (take-off, 10 m hold, rotor 1 off at 11 s, gusts 0.5 m/s, land at 17 s, to 30 s) ==")
         tr = trace_flight(args.vehicle)
-        print(f"  {len(tr['x'])} frames, fault events at {tr['summary_t'] * 1e-6} s")
+        sm = tr["summary"]
+        print(
+            f"  {len(tr['x'])} frames, fault events at {tr['summary_t'] * 1e-6} s, {sm[3]:.0f} touchdown(s), "
+            f"max tilt {sm[0]:.1f} deg"
+        )
         if args.trace_out is not None:
             np.savez(args.trace_out, **tr)  # type: ignore[arg-type]
             print(f"  stored in {args.trace_out}")

@@ -14,6 +14,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from ftc_common.hil_codec import MessageCodec, Unpacked  # noqa: E402
+
 
 def split_datagram(data: bytes) -> list[bytearray] | None:
     """The whole MAVLink packets of one datagram, None if it is not exactly a sequence of
@@ -39,16 +41,26 @@ def split_datagram(data: bytes) -> list[bytearray] | None:
     return out
 
 
-def decode_datagram(mav: mavlink2.MAVLink, data: bytes) -> list[mavlink2.MAVLink_message]:
+def decode_datagram(
+    mav: mavlink2.MAVLink, data: bytes, codec: MessageCodec | None = None
+) -> list[mavlink2.MAVLink_message | Unpacked]:
     """Decode one datagram with ``mav`` exactly as ``mav.parse_buffer(data) or []`` would
     (same messages, BAD_DATA for bad ones, same counters), but without the byte-wise stream
-    parser when the datagram is a clean run of whole packets and nothing is buffered."""
+    parser when the datagram is a clean run of whole packets and nothing is buffered. With a
+    ``codec``, the packets it unpacks come as :class:`~ftc_common.hil_codec.Unpacked` value
+    tuples instead of pymavlink objects (the others, bad ones included, as before)."""
     pkts = None if mav.buf_len() else split_datagram(data)
     if pkts is None:
         return mav.parse_buffer(data) or []
-    msgs = []
+    msgs: list[mavlink2.MAVLink_message | Unpacked] = []
     decode = mav.decode
+    unpack = None if codec is None else codec.unpack
     for pkt in pkts:
+        if unpack is not None:
+            u = unpack(pkt)
+            if u is not None:
+                msgs.append(u)
+                continue
         try:
             m = decode(pkt)
         except mavlink2.MAVError as reason:

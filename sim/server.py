@@ -40,14 +40,16 @@ import os
 import select
 import socket
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
+from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from ftc_common.esc_messages import MAVLink_esc_status_message  # noqa: E402
+from ftc_common.esc_messages import MSG_ID_ESC_STATUS, MAVLink_esc_status_message  # noqa: E402
+from ftc_common.hil_codec import MessageCodec, Unpacked, field_index, message_values  # noqa: E402
 from ftc_common.mavframe import decode_datagram  # noqa: E402
 from ftc_common.messages import ActuatorCommand  # noqa: E402
 from sim.free_run import EscHold, FreeRunStats, PaceMonitor, pace_warning  # noqa: E402
@@ -61,6 +63,20 @@ MAV_AUTOPILOT_INVALID = 8
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_STATE_STANDBY = 3  # the simulator's HEARTBEAT system_status while its clock is held (test control)
 HELD_HEARTBEAT_S = 0.2  # wall seconds between those heartbeats
+# the hot messages, packed and unpacked by the fast codec (pymavlink's layout, ftc_common.hil_codec)
+HOT_MESSAGES = (
+    mavlink2.MAVLink_hil_sensor_message,
+    mavlink2.MAVLink_hil_gps_message,
+    mavlink2.MAVLink_hil_state_quaternion_message,
+    MAVLink_esc_status_message,
+    mavlink2.MAVLink_hil_actuator_controls_message,
+)
+ID_HIL_SENSOR = mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
+ID_HIL_GPS = mavlink2.MAVLINK_MSG_ID_HIL_GPS
+ID_HIL_STATE_QUATERNION = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+ID_HIL_ACTUATOR_CONTROLS = mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS
+_ACT = field_index(mavlink2.MAVLink_hil_actuator_controls_message)
+_ACT_TIME, _ACT_CONTROLS, _ACT_MODE = _ACT["time_usec"], _ACT["controls"], _ACT["mode"]
 
 
 @dataclass
@@ -155,6 +171,7 @@ class SimServer:
         self.peer: tuple[str, int] | None = None
         self.mav = mavlink2.MAVLink(file=None, srcSystem=SIM_SYSID, srcComponent=SIM_COMPID)
         self.mav.robust_parsing = True
+        self.codec = MessageCodec(self.mav, HOT_MESSAGES)
         self._stop_reason: str | None = None
         self._next_heartbeat_us = 0
         self._awaited_us = -1
@@ -234,6 +251,10 @@ class SimServer:
         self._out.append(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
 
+    def _send_values(self, msgid: int, values: tuple[object, ...]) -> None:
+        """Pack a hot message from its flat values (fieldnames order) into the outgoing datagram."""
+        self._out.append(self.codec.encode(msgid, values))
+
     def _flush(self) -> None:
         """Send the packed messages as one UDP datagram (whole MAVLink packets, in order)."""
         if self.peer is not None and self._out:
@@ -248,31 +269,19 @@ class SimServer:
         due), then HIL_SENSOR, which closes the frame."""
         mav = self.mav
         imu = f.imu
-        ax, ay, az = imu.accel_frd_m_s2
-        gx, gy, gz = imu.gyro_frd_rad_s
-        mx, my, mz = imu.mag_frd_gauss
         if f.gps is not None:
             g = f.gps
             vn, ve, vd = g.vel_ned_m_s
             ground = math.hypot(vn, ve)
             cog = 65535 if ground < 0.2 else int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100)) % 36000
-            self._send(
-                mav.hil_gps_encode(
-                    g.time_us,
-                    g.fix_type,
-                    _i32(g.lat_deg * 1e7),
-                    _i32(g.lon_deg * 1e7),
-                    _i32(g.alt_msl_m * 1000),
-                    _u16(g.eph_m * 100),
-                    _u16(g.epv_m * 100),
-                    _u16(ground * 100),
-                    _i16(vn * 100),
-                    _i16(ve * 100),
-                    _i16(vd * 100),
-                    cog,
-                    min(g.satellites_visible, 255),
-                )
-            )
+            self._send_values(
+                ID_HIL_GPS,
+                (
+                    g.time_us, g.fix_type, _i32(g.lat_deg * 1e7), _i32(g.lon_deg * 1e7), _i32(g.alt_msl_m * 1000),
+                    _u16(g.eph_m * 100), _u16(g.epv_m * 100), _u16(ground * 100),
+                    _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), cog, min(g.satellites_visible, 255), 0, 0,
+                ),
+            )  # fmt: skip
         if truth:
             self._send_truth(f)
         if f.battery is not None:
@@ -297,19 +306,22 @@ class SimServer:
                 rpm = [_i32(r) for r in e.rpm[start : start + 4]]
                 amps = [float(a) for a in e.current_a[start : start + 4]]
                 pad = 4 - len(rpm)
-                self._send(
-                    MAVLink_esc_status_message(
-                        start, e.time_us, rpm + [0] * pad, [e.voltage_v] * (4 - pad) + [0.0] * pad, amps + [0.0] * pad
-                    )
-                )
+                self._send_values(
+                    MSG_ID_ESC_STATUS,
+                    (
+                        start, e.time_us, *rpm, *[0] * pad, *[e.voltage_v] * (4 - pad), *[0.0] * pad,
+                        *amps, *[0.0] * pad,
+                    ),
+                )  # fmt: skip
         if heartbeat:
             self._send(mav.heartbeat_encode(MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, 0, 0, 0))
         # HIL_SENSOR last: it closes the frame (what came before it belongs to the same time)
-        self._send(
-            mav.hil_sensor_encode(
-                imu.time_us, ax, ay, az, gx, gy, gz, mx, my, mz,
-                imu.abs_pressure_hpa, 0.0, imu.pressure_alt_m, imu.temperature_degc, imu.fields_updated,
-            )
+        self._send_values(
+            ID_HIL_SENSOR,
+            (
+                imu.time_us, *imu.accel_frd_m_s2, *imu.gyro_frd_rad_s, *imu.mag_frd_gauss,
+                imu.abs_pressure_hpa, 0.0, imu.pressure_alt_m, imu.temperature_degc, imu.fields_updated, 0,
+            ),
         )  # fmt: skip
         self._flush()
         self.stats.frames_sent += 1
@@ -318,22 +330,22 @@ class SimServer:
         t = f.truth
         vx, vy, vz = t.vel_ned_m_s
         fx, fy, fz = t.accel_frd_m_s2
-        p, q, r = t.omega_frd_rad_s
         air = math.sqrt(vx * vx + vy * vy + vz * vz)
         g = 1000.0 / 9.80665  # mG per m/s^2
-        self._send(
-            self.mav.hil_state_quaternion_encode(
-                t.time_us, list(t.quat_wxyz), p, q, r,
+        self._send_values(
+            ID_HIL_STATE_QUATERNION,
+            (
+                t.time_us, *t.quat_wxyz, *t.omega_frd_rad_s,
                 _i32(t.lat_deg * 1e7), _i32(t.lon_deg * 1e7), _i32(t.alt_msl_m * 1000),
                 _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), _u16(air * 100), _u16(air * 100),
                 _i16(fx * g), _i16(fy * g), _i16(fz * g),
-            )
+            ),
         )  # fmt: skip
 
     # ---- receiving ------------------------------------------------------------------------
-    def _parse(self, data: bytes) -> list[mavlink2.MAVLink_message]:
+    def _parse(self, data: bytes) -> list[mavlink2.MAVLink_message | Unpacked]:
         try:
-            msgs = decode_datagram(self.mav, data)
+            msgs = decode_datagram(self.mav, data, self.codec)
         except Exception:  # robust parsing should not raise; never let a packet stop the sim
             msgs = []
             self.stats.bad_packets += 1
@@ -343,7 +355,7 @@ class SimServer:
         self.mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
         good = []
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
+            if type(m) is not Unpacked and m.get_type() == "BAD_DATA":
                 self.stats.bad_packets += 1
             else:
                 good.append(m)
@@ -358,20 +370,15 @@ class SimServer:
             self.peer = addr
             self._peer_changed = True
 
-    def _handle(self, m: mavlink2.MAVLink_message, addr: tuple[str, int]) -> None:
+    def _handle(self, m: mavlink2.MAVLink_message | Unpacked, addr: tuple[str, int]) -> None:
+        if type(m) is Unpacked:
+            if m.msgid == ID_HIL_ACTUATOR_CONTROLS:
+                self._on_actuators(self._command(m.values), addr)
+            return  # (the other hot messages are the simulator's own: ignored, as before)
+        assert not isinstance(m, Unpacked)
         mid = m.get_msgId()
-        if mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-            self._set_peer(addr)
-            if not self.lockstep:
-                self.esc.receive(self._command(m))
-            elif m.time_usec == self._awaited_us and self._cmd is None:
-                self._cmd = ActuatorCommand(
-                    time_us=int(m.time_usec),
-                    controls=tuple(float(c) for c in m.controls[: self.sim.vehicle.n_rotors]),
-                    armed=bool(m.mode & MAV_MODE_FLAG_SAFETY_ARMED),
-                )
-            else:
-                self.stats.ignored_actuator += 1
+        if mid == mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:  # (signed: pymavlink decoded it)
+            self._on_actuators(self._command(message_values(m)), addr)
         elif mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             self._set_peer(addr)
         elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
@@ -392,11 +399,24 @@ class SimServer:
                 with contextlib.suppress(OSError):
                     self.sock.sendto(ack.pack(self.mav), addr)
 
-    def _command(self, m: mavlink2.MAVLink_hil_actuator_controls_message) -> ActuatorCommand:
+    def _on_actuators(self, cmd: ActuatorCommand, addr: tuple[str, int]) -> None:
+        """HIL_ACTUATOR_CONTROLS: the command of the awaited frame (lockstep), or the newest one
+        (free-running); any other is counted and ignored."""
+        self._set_peer(addr)
+        if not self.lockstep:
+            self.esc.receive(cmd)
+        elif cmd.time_us == self._awaited_us and self._cmd is None:
+            self._cmd = cmd
+        else:
+            self.stats.ignored_actuator += 1
+
+    def _command(self, v: Sequence[Any]) -> ActuatorCommand:
+        """The command in HIL_ACTUATOR_CONTROLS values (flat, fieldnames order)."""
+        n = self.sim.vehicle.n_rotors
         return ActuatorCommand(
-            time_us=int(m.time_usec),
-            controls=tuple(float(c) for c in m.controls[: self.sim.vehicle.n_rotors]),
-            armed=bool(m.mode & MAV_MODE_FLAG_SAFETY_ARMED),
+            int(v[_ACT_TIME]),
+            tuple(float(c) for c in v[_ACT_CONTROLS : _ACT_CONTROLS + n]),
+            bool(v[_ACT_MODE] & MAV_MODE_FLAG_SAFETY_ARMED),
         )
 
     def poll(self, timeout_s: float) -> None:

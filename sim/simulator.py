@@ -36,7 +36,7 @@ ST_CONTACT = 0  # 1.0 while on the ground
 ST_MIN_Z = 1  # lowest z (highest point) since the last lift-off [m]
 ST_TOUCHDOWN = 2  # 1.0: the last call stopped after the step that touched down
 ST_W3 = 3  # sum(|w_i|^3) of the rotor speeds after the last step [rad^3/s^3] (battery load)
-ST_COS_TILT = 4  # cos(tilt) after the last step
+ST_MIN_COS_TILT = 4  # smallest cos(tilt) after a frame so far (the largest tilt)
 ST_SIZE = 5
 
 
@@ -133,9 +133,12 @@ def advance_kernel(
             done = j + 1
             break
     st[ST_W3] = abs_cubed_sum(x[physics.IDX_ROTOR :])
-    qx = x[physics.IDX_QUAT + 1]
-    qy = x[physics.IDX_QUAT + 2]
-    st[ST_COS_TILT] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    if first_step + done == n_frame_steps:  # the frame is complete: its tilt
+        qx = x[physics.IDX_QUAT + 1]
+        qy = x[physics.IDX_QUAT + 2]
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)
+        if cos_tilt < st[ST_MIN_COS_TILT]:
+            st[ST_MIN_COS_TILT] = cos_tilt
     return done
 
 
@@ -186,6 +189,7 @@ class Simulator:
         self._ws[self._o_x : self._o_x + self._ns] = physics.initial_state(n)
         self._contact = True  # starts landed
         self._ws[self._o_st + ST_CONTACT] = 1.0
+        self._ws[self._o_st + ST_MIN_COS_TILT] = 1.0
         self.faults = FaultState(n)
         self.sensors = Sensors(config, self.rng)
         self.wind = Wind(config.wind, self.rng)
@@ -201,7 +205,6 @@ class Simulator:
         self.touchdowns: list[Touchdown] = []
         self.crashed = False
         self.fault_events: list[FaultEvent] = []
-        self.max_tilt_deg = 0.0
         self.frames = 0
         self._cached: SensorFrame | None = None
         self._last_cmd: ActuatorCommand | None = None
@@ -227,6 +230,12 @@ class Simulator:
     def state_array(self) -> np.ndarray:
         """Copy of the flat physics state (layout ``physics.IDX_*``)."""
         return self._x.copy()
+
+    @property
+    def max_tilt_deg(self) -> float:
+        """The largest tilt at the end of a frame so far [deg]."""
+        c = float(self._ws[self._o_st + ST_MIN_COS_TILT])
+        return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
     @property
     def on_ground(self) -> bool:
@@ -301,11 +310,12 @@ class Simulator:
         mean = self.wind.mean_ned_m_s
         done = 0
         while done < steps:
-            if self._schedule and self._schedule[0].onset_us <= self.time_us:
-                self._apply_due_faults()
             k = steps - done
-            if self._schedule:  # stop at the step a scheduled fault starts before
-                k = min(k, -(-(self._schedule[0].onset_us - self.time_us) // self._dt_us))
+            if self._schedule:
+                if self._schedule[0].onset_us <= self.time_us:
+                    self._apply_due_faults()
+                if self._schedule:  # stop at the step a scheduled fault starts before
+                    k = min(k, -(-(self._schedule[0].onset_us - self.time_us) // self._dt_us))
             made = advance_kernel(
                 ws, self._p, self.wind.gust_ned_m_s, n, steps, k, done, armed, gusty, self._dt_s,
                 v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s, self._gust_a, self._gust_c,
@@ -317,10 +327,6 @@ class Simulator:
                 self._touchdown()
         self._contact = bool(ws[o_st + ST_CONTACT] > 0.5)
         self.battery.update_w3(float(ws[o_st + ST_W3]), self.frame_period_us * 1e-6)
-        cos_tilt = float(ws[o_st + ST_COS_TILT])
-        tilt = math.degrees(math.acos(-1.0 if cos_tilt < -1.0 else 1.0 if cos_tilt > 1.0 else cos_tilt))
-        if tilt > self.max_tilt_deg:
-            self.max_tilt_deg = tilt
         self.frames += 1
 
     def _touchdown(self) -> None:

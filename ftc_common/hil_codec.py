@@ -1,0 +1,241 @@
+"""Fast MAVLink 2 packing and unpacking of the hot simulator-link messages, pymavlink's layout.
+
+Every lockstep frame carries HIL_SENSOR (and HIL_STATE_QUATERNION, HIL_GPS, ESC_STATUS when due)
+one way and HIL_ACTUATOR_CONTROLS the other; pymavlink's generated code builds a message object
+per message and spends ~50 us a frame on it. :class:`MessageCodec` packs and unpacks the same
+bytes from flat value tuples instead. pymavlink stays the source of truth: the struct format (wire
+order, arrays expanded), the CRC extra, the message id and the field order all come from the
+dialect's message classes (``unpacker``, ``crc_extra``, ``id``, ``fieldnames``,
+``ordered_fieldnames``, ``array_lengths``); the framing is pymavlink's ``MAVLink_message._pack``
+(MAVLink 2, trailing zero bytes of the payload stripped, X.25 CRC with the CRC extra) and its
+``MAVLink.decode`` (short payloads zero-extended). ``tests/unit/test_hil_codec.py`` checks byte
+equality with pymavlink's encoder and that pymavlink decodes what this one packs, for random values.
+
+Values are flat tuples in the message's ``fieldnames`` order (pymavlink's ``*_encode`` argument
+order) with each array field expanded in place (``controls[16]`` is 16 values):
+:func:`field_slices` names their positions. Anything else goes to pymavlink: a signing link
+(outgoing signing on, or a secret key set for incoming), MAVLink 1, unknown ids, a bad length or a
+bad CRC (:meth:`MessageCodec.unpack` returns None, and pymavlink's decoder then reports and counts
+the bad packet as before).
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from operator import itemgetter
+from typing import Any, NamedTuple
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from pymavlink.generator import mavcrc  # noqa: E402
+
+_HEADER = struct.Struct("<BBBBBBBHB")  # MAVLink 2 header, as pymavlink's MAVLink_header.pack
+_CRC = struct.Struct("<H")
+MAGIC_V2 = 0xFD
+HEADER_LEN = 10
+CRC_LEN = 2
+
+
+def _crc_function() -> Callable[[bytes | bytearray], int]:
+    """CRC-16/MCRF4XX (X.25) of a byte string: pymavlink's own, fastcrc when pymavlink uses it."""
+    fast = mavcrc.mcrf4xx
+    if fast is not None:
+        return lambda data: int(fast(data, 0xFFFF))
+    return lambda data: int(mavcrc.x25crc(data).crc)
+
+
+x25 = _crc_function()
+
+
+def _crc_more_function() -> Callable[[bytes | bytearray, int], int]:
+    """CRC of more bytes after a running CRC (pymavlink's ``x25crc.accumulate``)."""
+    fast = mavcrc.mcrf4xx
+    if fast is not None:
+        return lambda data, crc: int(fast(data, crc))
+
+    def slow(data: bytes | bytearray, crc: int) -> int:
+        c = mavcrc.x25crc()
+        c.crc = crc
+        c.accumulate(data)
+        return int(c.crc)
+
+    return slow
+
+
+_crc_more = _crc_more_function()
+
+
+def field_slices(cls: type[mavlink2.MAVLink_message]) -> dict[str, slice]:
+    """Where each field of ``cls`` sits in its flat value tuple (``fieldnames`` order, arrays expanded)."""
+    out = {}
+    i = 0
+    for name in cls.fieldnames:
+        n = max(1, cls.array_lengths[cls.ordered_fieldnames.index(name)])
+        out[name] = slice(i, i + n)
+        i += n
+    return out
+
+
+def field_index(cls: type[mavlink2.MAVLink_message]) -> dict[str, int]:
+    """The position of each field's first value in the flat value tuple of ``cls``."""
+    return {name: s.start for name, s in field_slices(cls).items()}
+
+
+@dataclass(frozen=True)
+class MessageLayout:
+    """One message type's wire layout, read from its pymavlink class."""
+
+    msgid: int
+    crc_extra: bytes  # the one CRC-extra byte
+    packer: struct.Struct  # payload in wire order, arrays expanded (the class's ``unpacker``)
+    to_wire: Callable[[Sequence[Any]], tuple[Any, ...]]  # flat fieldnames order -> wire order
+    from_wire: Callable[[Sequence[Any]], tuple[Any, ...]]  # wire order -> flat fieldnames order
+    n_values: int
+    id_low: int
+    id_high: int
+
+    @staticmethod
+    def of(cls: type[mavlink2.MAVLink_message]) -> MessageLayout:
+        if any(t == "char" for t in cls.fieldtypes):
+            raise ValueError(f"{cls.msgname}: char fields are not supported by the fast codec")
+        slices = field_slices(cls)
+        wire: list[int] = []  # for each wire value: its position in the flat fieldnames order
+        for name in cls.ordered_fieldnames:
+            s = slices[name]
+            wire.extend(range(s.start, s.stop))
+        n = len(wire)
+        if n != len(cls.unpacker.unpack(bytes(cls.unpacker.size))):
+            raise ValueError(f"{cls.msgname}: field layout does not match its struct format")
+        inverse = [0] * n
+        for w, f in enumerate(wire):
+            inverse[f] = w
+        return MessageLayout(
+            msgid=cls.id,
+            crc_extra=bytes([cls.crc_extra]),
+            packer=cls.unpacker,
+            to_wire=_getter(wire),
+            from_wire=_getter(inverse),
+            n_values=n,
+            id_low=cls.id & 0xFFFF,
+            id_high=cls.id >> 16,
+        )
+
+
+def _getter(order: list[int]) -> Callable[[Sequence[Any]], tuple[Any, ...]]:
+    g = itemgetter(*order)
+    if len(order) == 1:
+        return lambda v: (g(v),)
+    return g
+
+
+def message_values(m: mavlink2.MAVLink_message) -> tuple[Any, ...]:
+    """The flat value tuple (fieldnames order, arrays expanded) of a pymavlink message object."""
+    out: list[Any] = []
+    for name in m.fieldnames:
+        v = getattr(m, name)
+        if isinstance(v, list | tuple):
+            out.extend(v)
+        else:
+            out.append(v)
+    return tuple(out)
+
+
+def message_from_values(cls: type[mavlink2.MAVLink_message], values: Sequence[Any]) -> mavlink2.MAVLink_message:
+    """The pymavlink message object of ``cls`` with these flat values (the inverse of
+    :func:`message_values`)."""
+    args = []
+    for s in field_slices(cls).values():
+        args.append(values[s.start] if s.stop - s.start == 1 else list(values[s]))
+    return cls(*args)
+
+
+class Unpacked(NamedTuple):
+    """One message unpacked by :meth:`MessageCodec.unpack`."""
+
+    msgid: int
+    values: tuple[Any, ...]  # flat, fieldnames order (see :func:`field_slices`)
+    seq: int
+    src_system: int
+    src_component: int
+
+    def get_msgId(self) -> int:  # noqa: N802 (pymavlink's name)
+        return self.msgid
+
+    def get_type(self) -> str:
+        return str(mavlink2.mavlink_map[self.msgid].msgname)
+
+
+class MessageCodec:
+    """Packs and unpacks the given message types for ``mav`` (its sequence numbers, system and
+    component ids, signing state); the caller falls back to pymavlink where this declines."""
+
+    def __init__(self, mav: mavlink2.MAVLink, classes: Iterable[type[mavlink2.MAVLink_message]]) -> None:
+        self.mav = mav
+        self.classes = {cls.id: cls for cls in classes}
+        self.layouts = {i: MessageLayout.of(cls) for i, cls in self.classes.items()}
+
+    def encode(self, msgid: int, values: Sequence[Any]) -> bytes:
+        """:meth:`pack` when this codec can, else pymavlink's own packing of the same values
+        (signing); the sequence number advances either way."""
+        if self.can_pack():
+            return self.pack(msgid, values)
+        mav = self.mav
+        buf = bytes(message_from_values(self.classes[msgid], values).pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+        return buf
+
+    def can_pack(self) -> bool:
+        """False when the link signs its messages (pymavlink then packs them)."""
+        return not self.mav.signing.sign_outgoing and float(mavlink2.WIRE_PROTOCOL_VERSION) == 2.0
+
+    def pack(self, msgid: int, values: Sequence[Any]) -> bytes:
+        """One MAVLink 2 packet of message ``msgid`` (flat values, fieldnames order) with the link's
+        next sequence number (the sequence advances as with pymavlink's ``send``)."""
+        lay = self.layouts[msgid]
+        mav = self.mav
+        payload = lay.packer.pack(*lay.to_wire(values))
+        payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2: trailing zeros stripped
+        seq = mav.seq
+        header = _HEADER.pack(
+            MAGIC_V2, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, lay.id_low, lay.id_high
+        )
+        body = header + payload
+        mav.seq = (seq + 1) % 256
+        return body + _CRC.pack(x25(body[1:] + lay.crc_extra))
+
+    def unpack(self, pkt: bytes | bytearray) -> Unpacked | None:
+        """The message in the whole packet ``pkt``, or None when pymavlink has to decode it
+        (another type, MAVLink 1, signed or on a signing link, a bad length or CRC)."""
+        if len(pkt) < HEADER_LEN + CRC_LEN or pkt[0] != MAGIC_V2 or pkt[2] != 0:
+            return None
+        lay = self.layouts.get(pkt[7] | pkt[8] << 8 | pkt[9] << 16)
+        if lay is None or self.mav.signing.secret_key is not None:
+            return None
+        mlen = pkt[1]
+        if len(pkt) != HEADER_LEN + mlen + CRC_LEN:
+            return None
+        if _crc_more(lay.crc_extra, x25(pkt[1:-2])) != pkt[-2] | pkt[-1] << 8:
+            return None
+        size = lay.packer.size
+        payload = bytes(pkt[HEADER_LEN:-2])
+        if mlen < size:
+            payload += bytes(size - mlen)
+        elif mlen > size:
+            payload = payload[:size]
+        return Unpacked(lay.msgid, lay.from_wire(lay.packer.unpack(payload)), pkt[4], pkt[5], pkt[6])
+
+
+__all__ = [
+    "MessageCodec",
+    "MessageLayout",
+    "Unpacked",
+    "field_index",
+    "field_slices",
+    "message_from_values",
+    "message_values",
+    "x25",
+]
