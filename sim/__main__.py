@@ -110,9 +110,12 @@ def main(argv: list[str] | None = None) -> int:
 
     # heavy imports (numba kernels) only after the arguments are known to be good
     from sim.server import SimServer
-    from sim.simulator import Simulator
+    from sim.simulator import Simulator, warm_up
 
     sim = Simulator(vehicle, cfg, args.seed)
+    warm_s = warm_up(sim)  # the frame kernels before the first frame (compiled once, then cached)
+    if warm_s > 1.0:
+        print(f"sim: simulator kernels compiled in {warm_s:.1f} s (once: numba caches them)", flush=True)
     try:
         server = SimServer(
             sim,

@@ -18,7 +18,7 @@ import numpy.typing as npt
 from sim.config import BatteryConfig
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always")
 def abs_cubed_sum(w: npt.NDArray[np.float64]) -> float:
     """sum(|w_i|^3) of the rotor speeds [rad^3/s^3] (``math.pow``: the same rounding as Python's)."""
     s = 0.0

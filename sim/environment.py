@@ -18,7 +18,7 @@ from sim.config import WindConfig
 Array = npt.NDArray[np.float64]
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always")
 def gust_step(gust: Array, noise: Array, a: float, c: float) -> None:
     """One Gauss-Markov step of the gust per axis, in place: ``g = a g + c n`` with
     ``a = exp(-dt / tau)``, ``c = sigma sqrt(1 - a^2)`` and ``noise`` n ~ N(0, 1) (3 values)."""

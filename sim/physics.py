@@ -294,7 +294,7 @@ def step(x: Array, w_cmd: Array, dt: float, p: Array) -> Array:
     return out
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always")
 def ground_contact(x: Array, xn: Array, out: Array) -> None:
     """Ground contact at z = 0 applied to ``xn``, the state one step after ``x``.
 

@@ -41,19 +41,19 @@ _LAPSE_K_M = 0.0065
 _ISA_EXP = 5.25588
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always")
 def isa_pressure_hpa(alt_msl_m: float) -> float:
     """ISA static pressure [hPa] at an altitude above mean sea level [m]."""
     return _P0_HPA * (1.0 - _LAPSE_K_M * alt_msl_m / _T0_K) ** _ISA_EXP
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always")
 def isa_altitude_m(pressure_hpa: float) -> float:
     """Inverse of :func:`isa_pressure_hpa`: pressure altitude [m]."""
     return _T0_K / _LAPSE_K_M * (1.0 - (max(pressure_hpa, 1e-3) / _P0_HPA) ** (1.0 / _ISA_EXP))
 
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, inline="always")
 def isa_temperature_degc(alt_msl_m: float) -> float:
     """ISA temperature [degC] at an altitude above mean sea level [m]."""
     return _T0_K - _LAPSE_K_M * alt_msl_m - 273.15

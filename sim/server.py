@@ -33,7 +33,6 @@ answer.
 from __future__ import annotations
 
 import contextlib
-import copy
 import json
 import math
 import os
@@ -53,7 +52,7 @@ from ftc_common.hil_codec import MessageCodec, Unpacked, field_index, message_va
 from ftc_common.mavframe import decode_datagram  # noqa: E402
 from ftc_common.messages import ActuatorCommand  # noqa: E402
 from sim.free_run import EscHold, FreeRunStats, PaceMonitor, pace_warning  # noqa: E402
-from sim.simulator import SensorFrame, Simulator  # noqa: E402
+from sim.simulator import SensorFrame, Simulator, warm_up  # noqa: E402
 
 SIM_SYSID = 1
 SIM_COMPID = 51
@@ -517,9 +516,7 @@ class SimServer:
         period = frame_s / self.speed  # wall seconds per frame
         monitor = PaceMonitor()
         # first use of the numba kernels (sensors, physics) on a scratch copy, before the clock starts
-        scratch = copy.deepcopy(self.sim)
-        scratch.sensor_frame()
-        scratch.advance(self.esc.held)
+        warm_up(self.sim)
         wall0 = start = clock()
         sim0 = self.sim.time_us
         try:

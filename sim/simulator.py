@@ -7,7 +7,9 @@ inside each sensor frame period (4 ms: 250 Hz HIL_SENSOR).
 
 from __future__ import annotations
 
+import copy
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,7 +42,7 @@ ST_MIN_COS_TILT = 4  # smallest cos(tilt) after a frame so far (the largest tilt
 ST_SIZE = 5
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def workspace_layout(n_rotors: int, n_steps: int) -> tuple[int, int, int, int, int, int, int, int, int, int]:
     """Offsets into the simulator's flat float64 workspace (one array: a kernel argument costs
     ~0.2 us of dispatch per array) and its size: (x, controls, motor targets, lambda, stuck (0/1),
@@ -181,9 +183,17 @@ class Simulator:
         self._n = n
         self._p = physics.pack_params(vehicle, config.wind.mean_ned_m_s)
         (
-            self._o_x, self._o_ctrl, self._o_tgt, self._o_lam, self._o_stuck, self._o_wstuck,
-            self._o_out, self._o_st, self._o_draw, size,
-        ) = workspace_layout(n, self._substeps)  # fmt: skip
+            self._o_x,
+            self._o_ctrl,
+            self._o_tgt,
+            self._o_lam,
+            self._o_stuck,
+            self._o_wstuck,
+            self._o_out,
+            self._o_st,
+            self._o_draw,
+            size,
+        ) = workspace_layout.py_func(n, self._substeps)  # fmt: skip (the kernels' own layout, uncompiled)
         self._ns = physics.state_size(n)
         self._ws = np.zeros(size)  # everything the frame kernels read and write (workspace_layout)
         self._ws[self._o_x : self._o_x + self._ns] = physics.initial_state(n)
@@ -416,4 +426,19 @@ class Simulator:
         }
 
 
-__all__ = ["SensorFrame", "Simulator", "Touchdown", "FailureUnit"]
+def warm_up(sim: Simulator) -> float:
+    """Run the frame kernels once on a scratch copy of ``sim`` (numba compiles them, or loads them
+    from its on-disk cache, at the first call), so that no frame pays it; ``sim`` is not touched.
+    Returns the wall seconds it took (a benchmark-free edge: ``time.perf_counter``)."""
+    t0 = time.perf_counter()
+    scratch = copy.deepcopy(sim)
+    n = scratch.vehicle.n_rotors
+    for armed in (False, True):
+        scratch.sensor_frame()
+        scratch.advance(ActuatorCommand(scratch.time_us, (0.5,) * n, armed))
+    scratch.sensor_frame()
+    scratch.battery.update(scratch.state_array[physics.IDX_ROTOR :], 0.0)
+    return time.perf_counter() - t0
+
+
+__all__ = ["SensorFrame", "Simulator", "Touchdown", "FailureUnit", "warm_up"]
