@@ -18,6 +18,12 @@ Run: ``python bench/sim_frame.py [--vehicle eth] [--seconds 10] [--trace-out f.n
    ``--trace-in``: the same flight compared with a stored one (largest difference per record; 0 when
    the code change kept the flight bit-identical).
 
+5. ``--udp SECONDS``: the two real processes over UDP in lockstep at ``--speed 0``, hovering, with a
+   GCS (truth at 50 Hz) and an API client connected: simulated time against the wall clock (the
+   real-time factor) and, independent of the machine's load, the CPU time each process spent per
+   4 ms frame (``/proc/<pid>/stat`` utime + stime over the window). Lockstep is serial: the
+   CPU-bound real-time factor is 4 ms over the sum of both processes' CPU per frame.
+
 Wall time is ``time.perf_counter`` here (a benchmark edge). Figures measured on a loaded machine
 are inflated: compare ratios from one run.
 """
@@ -41,6 +47,7 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from ftc_common.messages import ActuatorCommand  # noqa: E402
 from gcs_tools.inprocess import InProcessPair  # noqa: E402
+from gcs_tools.scripted import Gcs, sitl_pair  # noqa: E402
 from sim.config import SimConfig, WindConfig  # noqa: E402
 from sim.faults import FailureType, FailureUnit, ScheduledFault  # noqa: E402
 from sim.server import SimServer  # noqa: E402
@@ -146,6 +153,49 @@ def profile(start: Simulator, cmds: list[ActuatorCommand], top: int) -> list[tup
     return rows[:top]
 
 
+def _cpu_s(pid: int) -> float:
+    """utime + stime of a process so far [s] (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def udp_lockstep(vehicle: str, wall_s: float) -> dict[str, float]:
+    """The real pair at --speed 0, hovering, GCS + API client: RTF and CPU us per frame per process."""
+    import tempfile
+
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        sitl_pair(Path(tmp), vehicle=vehicle, speed=0.0, truth_rate_hz=50.0) as pair,
+    ):
+        gcs = pair.gcs
+        api = Gcs(pair.api_port)
+        try:
+            gcs.takeoff_to(3.0)
+            pids = {name: proc.pid for name, proc in pair.procs.procs.items()}
+            start: tuple[float, float, dict[str, float]] | None = None
+            last = (0.0, 0.0)
+            end = time.monotonic() + wall_s
+            while time.monotonic() < end:
+                api.pump(0.0)
+                m = gcs.pump(0.02)
+                if m is None or m.get_type() != "HIL_STATE_QUATERNION":
+                    continue
+                now = time.monotonic()
+                if start is None:
+                    start = (m.time_usec * 1e-6, now, {k: _cpu_s(p) for k, p in pids.items()})
+                last = (m.time_usec * 1e-6, now)
+            cpu1 = {k: _cpu_s(p) for k, p in pids.items()}
+        finally:
+            api.close()
+        assert start is not None, "no HIL_STATE_QUATERNION relayed"
+        sim_s, wall = last[0] - start[0], last[1] - start[1]
+        frames = sim_s / 0.004
+        out = {"sim s": sim_s, "wall s": wall, "RTF": sim_s / wall}
+        for k in pids:
+            out[f"{k} CPU us/frame"] = (cpu1[k] - start[2][k]) / frames * 1e6
+        return out
+
+
 def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
     """Take-off to 10 m, hold, rotor 1 off at 11 s (scheduled), gusts 0.5 m/s, land at 17 s, to 30 s."""
     cfg = SimConfig(
@@ -197,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds replayed")
     ap.add_argument("--repeat", type=int, default=3, help="replays per row (the best is printed)")
     ap.add_argument("--top", type=int, default=15, help="profile rows")
+    ap.add_argument("--udp", type=float, default=0.0, help="wall seconds of the real pair over UDP (0: skip)")
     ap.add_argument("--trace-out", type=Path, default=None, help="store the trace flight here (.npz)")
     ap.add_argument("--trace-in", type=Path, default=None, help="compare the trace flight with this one (.npz)")
     args = ap.parse_args(argv)
@@ -229,6 +280,17 @@ def main(argv: list[str] | None = None) -> int:
     print("\n== profile of the replay (hover, no gusts; own time per frame) ==")
     for fn, us, nc in profile(start, cmds, args.top):
         print(f"  {fn:<70} {us:7.2f} us {nc:>8} calls")
+
+    if args.udp > 0:
+        print(f"\n== the real processes over UDP, lockstep, --speed 0, hovering, GCS + API client, {args.udp:g} s ==")
+        r = udp_lockstep(args.vehicle, args.udp)
+        print(f"  {r['sim s']:.1f} s simulated in {r['wall s']:.1f} s wall: {r['RTF']:.2f}x real time")
+        total = 0.0
+        for k, v in r.items():
+            if k.endswith("CPU us/frame"):
+                total += v
+                print(f"  {k:<36} {v:8.1f}")
+        print(f"  CPU-bound real-time factor (4 ms / both processes' CPU per frame): {4000.0 / total:.1f}x")
 
     if args.trace_out is not None or args.trace_in is not None:
         print("\n== trace flight (take-off, 10 m hold, rotor 1 off at 11 s, gusts 0.5 m/s, land at 17 s, to 30 s) ==")
