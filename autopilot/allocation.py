@@ -76,6 +76,8 @@ class _Setup:
     active: npt.NDArray[np.bool_]
     p3: Array  # n_act x 3: [T, tx, ty] -> w^2 of the active rotors (at zero yaw torque)
     c: Array  # n_act: w^2 per unit yaw torque (zeros when yaw is not independently controllable)
+    active_idx: npt.NDArray[np.int64]  # indices of the active rotors
+    yaw_ctrl: bool  # the yaw torque is independently controllable
 
 
 class Allocator:
@@ -89,9 +91,11 @@ class Allocator:
         self._u_max = model.rotor_speed_max_rad_s**2
         self._w_min = model.rotor_speed_min_rad_s
         self._w_max = model.rotor_speed_max_rad_s
+        self._ones = (1.0,) * self._n
+        self._out = np.zeros(2 * self._n + 6)  # the kernel's output buffer (see _allocate_kernel)
         self._key: tuple[float, ...] | None = None
         self._setup: _Setup = self._build(np.ones(self._n))
-        self._key = (1.0,) * self._n
+        self._key = self._ones
 
     # -- setup -------------------------------------------------------------------------------
     def _build(self, lam: Array) -> _Setup:
@@ -108,10 +112,22 @@ class Allocator:
             # yaw torque not independently controllable: [T, tx, ty] only (least squares)
             p3 = np.linalg.pinv(ea[:3, :]) if n_act > 0 else np.zeros((0, 3))
             c = np.zeros(n_act)
-        return _Setup(e_eff=e_eff, active=active, p3=p3, c=c)
+        return _Setup(
+            e_eff=np.ascontiguousarray(e_eff),
+            active=active,
+            p3=np.ascontiguousarray(p3, dtype=np.float64),
+            c=np.ascontiguousarray(c, dtype=np.float64),
+            active_idx=np.flatnonzero(active).astype(np.int64),
+            yaw_ctrl=bool(np.any(np.abs(c) > _EPS)),
+        )
 
     def _get_setup(self, effectiveness: Sequence[float] | None) -> _Setup:
-        key = (1.0,) * self._n if effectiveness is None else tuple(float(x) for x in effectiveness)
+        if effectiveness is None:
+            if self._key is self._ones:
+                return self._setup
+            key = self._ones
+        else:
+            key = tuple(float(x) for x in effectiveness)
         if len(key) != self._n:
             raise ValueError(f"effectiveness has {len(key)} entries, the vehicle has {self._n} rotors")
         if key != self._key:
@@ -133,28 +149,70 @@ class Allocator:
         ``keep_yaw=False`` gives up yaw control (the yaw torque closest to zero is used).
         """
         st = self._get_setup(effectiveness)
-        t_d = float(wrench.thrust_n)
-        tx_d, ty_d, tz_d = (float(x) for x in wrench.torque_n_m)
-        if not all(math.isfinite(x) for x in (t_d, tx_d, ty_d, tz_d)):
-            t_d, tx_d, ty_d, tz_d = (0.0 if not math.isfinite(x) else x for x in (t_d, tx_d, ty_d, tz_d))
-        yaw_ctrl = bool(np.any(np.abs(st.c) > _EPS))
-        u_act, sacrificed = _solve(st.p3, st.c, t_d, tx_d, ty_d, tz_d, self._u_min, self._u_max, keep_yaw, yaw_ctrl)
-        u = np.full(self._n, self._u_min)
-        u[st.active] = u_act
-        w = np.sqrt(u)
-        ach = st.e_eff @ u
-        achieved = WrenchSetpoint(float(ach[0]), (float(ach[1]), float(ach[2]), float(ach[3])))
-        scale = max(abs(t_d), abs(tx_d), abs(ty_d), abs(tz_d), 1e-6)
-        err = max(abs(ach[0] - t_d), abs(ach[1] - tx_d), abs(ach[2] - ty_d), abs(ach[3] - tz_d))
-        saturated = bool(err > 1e-6 * scale)
-        speeds = tuple(float(x) for x in w)
+        tq = wrench.torque_n_m
+        out = self._out
+        _allocate_kernel(
+            st.p3, st.c, st.active_idx, st.e_eff, float(wrench.thrust_n), float(tq[0]), float(tq[1]), float(tq[2]),
+            self._u_min, self._u_max, self._w_max, keep_yaw, st.yaw_ctrl, out,
+        )  # fmt: skip
+        n = self._n
+        v = out.tolist()
         return AllocationResult(
-            speed_cmd_rad_s=speeds,
-            controls_norm=tuple(x / self._w_max for x in speeds),
-            achieved=achieved,
-            saturated=saturated,
-            yaw_sacrificed=sacrificed,
+            speed_cmd_rad_s=tuple(v[:n]),
+            controls_norm=tuple(v[n : 2 * n]),
+            achieved=WrenchSetpoint(v[2 * n], (v[2 * n + 1], v[2 * n + 2], v[2 * n + 3])),
+            saturated=v[2 * n + 4] > 0.5,
+            yaw_sacrificed=v[2 * n + 5] > 0.5,
         )
+
+
+@numba.njit(cache=True)
+def _allocate_kernel(
+    p3: Array,
+    c: Array,
+    active_idx: npt.NDArray[np.int64],
+    e_eff: Array,
+    t_d: float,
+    tx_d: float,
+    ty_d: float,
+    tz_d: float,
+    u_lo: float,
+    u_hi: float,
+    w_max: float,
+    keep_yaw: bool,
+    yaw_ctrl: bool,
+    out: Array,
+) -> None:
+    """One allocation (module docstring) into ``out`` (length 2 n + 6): the rotor speed commands
+    [rad/s] (n), the same over ``w_max`` (n), the wrench achieved with ``e_eff`` [N, N m] (4),
+    saturated (1.0 / 0.0), yaw sacrificed (1.0 / 0.0). Non-finite demands count as zero; the
+    rotors not in ``active_idx`` get ``u_lo`` (w_min^2)."""
+    if not math.isfinite(t_d):
+        t_d = 0.0
+    if not math.isfinite(tx_d):
+        tx_d = 0.0
+    if not math.isfinite(ty_d):
+        ty_d = 0.0
+    if not math.isfinite(tz_d):
+        tz_d = 0.0
+    u_act, sacrificed = _solve(p3, c, t_d, tx_d, ty_d, tz_d, u_lo, u_hi, keep_yaw, yaw_ctrl)
+    n = e_eff.shape[1]
+    u = np.full(n, u_lo)
+    for k in range(active_idx.shape[0]):
+        u[active_idx[k]] = u_act[k]
+    for i in range(n):
+        w = math.sqrt(u[i])
+        out[i] = w
+        out[n + i] = w / w_max
+    for r in range(4):
+        acc = 0.0
+        for i in range(n):
+            acc += e_eff[r, i] * u[i]
+        out[2 * n + r] = acc
+    scale = max(abs(t_d), abs(tx_d), abs(ty_d), abs(tz_d), 1e-6)
+    err = max(abs(out[2 * n] - t_d), abs(out[2 * n + 1] - tx_d), abs(out[2 * n + 2] - ty_d), abs(out[2 * n + 3] - tz_d))
+    out[2 * n + 4] = 1.0 if err > 1e-6 * scale else 0.0
+    out[2 * n + 5] = 1.0 if sacrificed else 0.0
 
 
 @numba.njit(cache=True)

@@ -18,7 +18,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+import numpy.typing as npt
 
 from ftc_common.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ImuFrame
 from ftc_common.vehicle import GRAVITY_M_S2
@@ -27,6 +29,48 @@ Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
 
 BARO_OFFSET_TAU_S = 5.0  # time constant of the baro-to-GPS height offset learned in flight [s]
+Array = npt.NDArray[np.float64]
+
+
+@numba.njit(cache=True)
+def _kf_predict(X: Array, P_xy: Array, P_z: Array, F: Array, Q: Array, a: Array, dt: float, kin: Array) -> None:
+    """Position filter prediction in place: ``X`` (rows position, velocity, accel bias; one
+    column per NED axis) with the NED acceleration ``a`` [m/s^2] over ``dt`` [s]; both
+    covariances ``P <- F P F^T + Q``; ``kin`` gets the bias-corrected acceleration."""
+    hdt2 = 0.5 * dt * dt
+    for j in range(3):
+        acc = a[j] - X[2, j]
+        X[0, j] += X[1, j] * dt + hdt2 * acc
+        X[1, j] += acc * dt
+        kin[j] = acc
+    fp = np.empty((3, 3))
+    for P in (P_xy, P_z):
+        for i in range(3):
+            for j in range(3):
+                fp[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
+        for i in range(3):
+            for j in range(3):
+                P[i, j] = (fp[i, 0] * F[j, 0] + fp[i, 1] * F[j, 1] + fp[i, 2] * F[j, 2]) + Q[i, j]
+
+
+@numba.njit(cache=True)
+def _kf_update(P: Array, X: Array, col0: int, col1: int, row: int, z0: float, z1: float, r2: float) -> None:
+    """Kalman update in place of the state columns ``col0 .. col1 - 1`` (one or two axes
+    sharing ``P``) with a measurement of state ``row`` (``z0``, ``z1``: per column), noise
+    variance ``r2``."""
+    s = P[row, row] + r2
+    k = np.empty(3)
+    prow = np.empty(3)
+    for i in range(3):
+        k[i] = P[i, row] / s
+        prow[i] = P[row, i]
+    for c in range(col0, col1):
+        innov = (z0 if c == col0 else z1) - X[row, c]
+        for i in range(3):
+            X[i, c] += k[i] * innov
+    for i in range(3):
+        for j in range(3):
+            P[i, j] -= k[i] * prow[j]
 
 
 def quat_rotate(q: Quat, v: Vec3) -> Vec3:
@@ -207,6 +251,8 @@ class PositionEstimator:
         self._dt = -1.0
         self._F = np.eye(3)
         self._Q = np.zeros((3, 3))
+        self._a = np.zeros(3)  # scratch: the prediction's input acceleration
+        self._kin = np.zeros(3)  # scratch: the prediction's bias-corrected acceleration
 
     def reset(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3) -> None:
         self.X[0, :] = pos_ned_m
@@ -227,25 +273,11 @@ class PositionEstimator:
     def predict(self, dt: float, accel_ned_m_s2: Vec3) -> None:
         """Propagate with the measured acceleration in NED (R f + g) [m/s^2]."""
         self._matrices(dt)
-        F = self._F
-        a = np.asarray(accel_ned_m_s2)
-        X = self.X
-        bias = X[2]
-        acc = a - bias
-        X[0] += X[1] * dt + 0.5 * dt * dt * acc
-        X[1] += acc * dt
-        self.kin_accel_ned = (float(acc[0]), float(acc[1]), float(acc[2]))
-        self.P_xy = F @ self.P_xy @ F.T + self._Q
-        self.P_z = F @ self.P_z @ F.T + self._Q
-
-    @staticmethod
-    def _scalar_update(P: np.ndarray, X: np.ndarray, cols: list[int], row: int, z: np.ndarray, r2: float) -> None:
-        """Kalman update of state rows with a measurement of state ``row`` for axes ``cols``."""
-        s = P[row, row] + r2
-        K = P[:, row] / s
-        innov = z - X[row, cols]
-        X[:, cols] += np.outer(K, innov)
-        P -= np.outer(K, P[row, :])
+        a = self._a
+        a[0], a[1], a[2] = accel_ned_m_s2
+        kin = self._kin
+        _kf_predict(self.X, self.P_xy, self.P_z, self._F, self._Q, a, dt, kin)
+        self.kin_accel_ned = (float(kin[0]), float(kin[1]), float(kin[2]))
 
     def update_gps(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3, height: bool | None = None) -> None:
         """Correct with a GPS fix converted to NED about home (``height``: fuse its height;
@@ -254,13 +286,13 @@ class PositionEstimator:
         if not self.initialised:
             self.reset(pos_ned_m, vel_ned_m_s)
             return
-        p = np.asarray(pos_ned_m)
-        v = np.asarray(vel_ned_m_s)
-        self._scalar_update(self.P_xy, self.X, [0, 1], 0, p[:2], n.gps_pos_m**2)
-        self._scalar_update(self.P_xy, self.X, [0, 1], 1, v[:2], n.gps_vel_m_s**2)
+        px, py, pz = pos_ned_m
+        vx, vy, vz = vel_ned_m_s
+        _kf_update(self.P_xy, self.X, 0, 2, 0, px, py, n.gps_pos_m**2)
+        _kf_update(self.P_xy, self.X, 0, 2, 1, vx, vy, n.gps_vel_m_s**2)
         if self.use_gps_height if height is None else height:
-            self._scalar_update(self.P_z, self.X, [2], 0, p[2:], n.gps_alt_m**2)
-        self._scalar_update(self.P_z, self.X, [2], 1, v[2:], n.gps_vel_m_s**2)
+            _kf_update(self.P_z, self.X, 2, 3, 0, pz, 0.0, n.gps_alt_m**2)
+        _kf_update(self.P_z, self.X, 2, 3, 1, vz, 0.0, n.gps_vel_m_s**2)
 
     def update_baro(self, down_m: float, fuse: bool | None = None) -> None:
         """Correct the down position with a barometric height (``fuse``: None = only when the
@@ -282,7 +314,7 @@ class PositionEstimator:
                 else:
                     self.baro_offset_m += err * self._baro_offset_k
             return
-        self._scalar_update(self.P_z, self.X, [2], 0, np.array([down_m - self.baro_offset_m]), self.noise.baro_m**2)
+        _kf_update(self.P_z, self.X, 2, 3, 0, down_m - self.baro_offset_m, 0.0, self.noise.baro_m**2)
 
     def reset_horizontal(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3) -> None:
         """Reset the horizontal position and velocity to a fix (GPS regained after a loss);

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from autopilot.allocation import Allocator
 from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
+from autopilot.estimator import PositionEstimator, PositionNoise
 from autopilot.fdi import FdiConfig, RotorFaultDetector
 from autopilot.ftc.spin_controller import SpinConfig, SpinController
 from ftc_common.vehicle import VehicleParams
@@ -23,11 +24,18 @@ ZERO = (0.0, 0.0, 0.0)
 
 
 def warm_up(model: VehicleParams) -> None:
-    """Run the allocator (nominal and partial), the rotor fault detector (in the air) and the
-    spinning controller's MPC after a loss of rotor 1 (OSQP set-up and solves) on scratch
-    objects for ``model``; nothing of the flight's state is touched. The planned spin-up is not
-    run here: planning once costs more than a second of wall time (its cost at the switch is
-    what the frame budget reports)."""
+    """Run the position filter's kernels, the allocator (nominal and partial), the rotor fault
+    detector (in the air) and the spinning controller's MPC after a loss of rotor 1 (OSQP set-up
+    and solves) on scratch objects for ``model``; nothing of the flight's state is touched. The
+    planned spin-up is not run here: planning once costs more than a second of wall time (its
+    cost at the switch is what the frame budget reports)."""
+    pos = PositionEstimator(PositionNoise())
+    pos.reset(ZERO, ZERO)
+    for _ in range(WARM_FRAMES):
+        pos.predict(0.004, ZERO)
+        pos.update_gps(ZERO, ZERO, True)
+        pos.update_baro(0.0, True)
+
     n = model.n_rotors
     hover_n = model.weight_n
     alloc = Allocator(model)
