@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
+
 from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -29,6 +31,10 @@ def _clamp(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
 
+_clamp_nb = numba.njit(cache=True)(_clamp)  # the same, for the kernels below
+
+
+@numba.njit(cache=True)
 def qmul(a: Quat, b: Quat) -> Quat:
     aw, ax, ay, az = a
     bw, bx, by, bz = b
@@ -40,16 +46,19 @@ def qmul(a: Quat, b: Quat) -> Quat:
     )
 
 
+@numba.njit(cache=True)
 def qconj(q: Quat) -> Quat:
     return (q[0], -q[1], -q[2], -q[3])
 
 
+@numba.njit(cache=True)
 def dcm_z(q: Quat) -> Vec3:
     """Third column of R(q): the body z axis in world coordinates."""
     w, x, y, z = q
     return (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
 
 
+@numba.njit(cache=True)
 def quat_from_two_vectors(a: Vec3, b: Vec3) -> Quat:
     """Shortest rotation taking unit vector a onto unit vector b."""
     cx = a[1] * b[2] - a[2] * b[1]
@@ -66,19 +75,22 @@ def quat_from_two_vectors(a: Vec3, b: Vec3) -> Quat:
     return (w / n, cx / n, cy / n, cz / n)
 
 
+@numba.njit(cache=True)
 def yaw_of(q: Quat) -> float:
     w, x, y, z = q
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+@numba.njit(cache=True)
 def euler_of(q: Quat) -> Vec3:
     """(roll, pitch, yaw) [rad], ZYX; for reporting and the report's angle loops."""
     w, x, y, z = q
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(_clamp(2 * (w * y - z * x), -1.0, 1.0))
+    pitch = math.asin(_clamp_nb(2 * (w * y - z * x), -1.0, 1.0))
     return roll, pitch, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
+@numba.njit(cache=True)
 def attitude_from_thrust_dir(body_z_world: Vec3, yaw_rad: float) -> Quat:
     """Attitude whose body z axis is ``body_z_world`` (unit, NED) with heading ``yaw_rad``."""
     zx, zy, zz = body_z_world
@@ -109,6 +121,30 @@ def attitude_from_thrust_dir(body_z_world: Vec3, yaw_rad: float) -> Quat:
         s = math.sqrt(1.0 + m22 - m00 - m11) * 2
         q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
     return q if q[0] >= 0 else (-q[0], -q[1], -q[2], -q[3])
+
+
+@numba.njit(cache=True)
+def attitude_error(q: Quat, q_sp: Quat, yaw_weight: float) -> Vec3:
+    """Attitude error [rad] (body FRD, twice the vector part of q^-1 q_d) of ``q`` to ``q_sp``
+    with tilt given priority over heading: the heading part of the error is scaled by
+    ``yaw_weight`` (PX4's reduced-attitude split)."""
+    e_z = dcm_z(q)
+    e_z_d = dcm_z(q_sp)
+    q_red = quat_from_two_vectors(e_z, e_z_d)
+    if abs(q_red[1]) > 1 - 1e-5 or abs(q_red[2]) > 1 - 1e-5:
+        qd_red = q_sp
+    else:
+        qd_red = qmul(q_red, q)
+    q_mix = qmul(qconj(qd_red), q_sp)
+    if q_mix[0] < 0:
+        q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
+    mw = _clamp_nb(q_mix[0], -1.0, 1.0)
+    mz = _clamp_nb(q_mix[3], -1.0, 1.0)
+    yw = yaw_weight
+    qd = qmul(qd_red, (math.cos(yw * math.acos(mw)), 0.0, 0.0, math.sin(yw * math.asin(mz))))
+    qe = qmul(qconj(q), qd)
+    s = 2.0 if qe[0] >= 0 else -2.0
+    return (s * qe[1], s * qe[2], s * qe[3])
 
 
 class PI:
@@ -238,23 +274,8 @@ class AttitudeController:
 
     def update(self, q: Quat, q_sp: Quat, dt: float, yawrate_ff: float = 0.0) -> Vec3:
         g = self.gains
-        e_z = dcm_z(q)
-        e_z_d = dcm_z(q_sp)
-        q_red = quat_from_two_vectors(e_z, e_z_d)
-        if abs(q_red[1]) > 1 - 1e-5 or abs(q_red[2]) > 1 - 1e-5:
-            qd_red = q_sp
-        else:
-            qd_red = qmul(q_red, q)
-        q_mix = qmul(qconj(qd_red), q_sp)
-        if q_mix[0] < 0:
-            q_mix = (-q_mix[0], -q_mix[1], -q_mix[2], -q_mix[3])
-        mw = _clamp(q_mix[0], -1.0, 1.0)
-        mz = _clamp(q_mix[3], -1.0, 1.0)
         yw = g.yaw_weight
-        qd = qmul(qd_red, (math.cos(yw * math.acos(mw)), 0.0, 0.0, math.sin(yw * math.asin(mz))))
-        qe = qmul(qconj(q), qd)
-        s = 2.0 if qe[0] >= 0 else -2.0
-        ex, ey, ez = s * qe[1], s * qe[2], s * qe[3]
+        ex, ey, ez = attitude_error(q, q_sp, yw)
         p_sp = self.roll.update(ex, dt)
         q_sp_rate = self.pitch.update(ey, dt)
         # heading loop: the yaw-weighted error is re-scaled so MC_YAW_P acts on the yaw angle
@@ -285,18 +306,98 @@ class AttitudeSetpoint:
     yawrate_ff_rad_s: float = 0.0
 
 
+@numba.njit(cache=True)
+def _velocity_setpoint(
+    xy_p: float, z_p: float, xy_vel_max: float, z_vel_max_up: float, z_vel_max_dn: float, pos: Vec3, sp_pos: Vec3,
+    vel_ff: Vec3,
+) -> Vec3:  # fmt: skip
+    """Position P loop with feed-forward [m/s, NED]: NaN set-point components are left to
+    the feed-forward; horizontal speed and climb/sink rates limited."""
+    px, py, pz = pos
+    sx, sy, sz = sp_pos
+    fx, fy, fz = vel_ff
+    vx = fx + (xy_p * (sx - px) if math.isfinite(sx) else 0.0)
+    vy = fy + (xy_p * (sy - py) if math.isfinite(sy) else 0.0)
+    vz = fz + (z_p * (sz - pz) if math.isfinite(sz) else 0.0)
+    n = math.hypot(vx, vy)
+    if n > xy_vel_max:
+        vx, vy = vx * xy_vel_max / n, vy * xy_vel_max / n
+    vz = _clamp_nb(vz, -z_vel_max_up, z_vel_max_dn)
+    return (vx, vy, vz)
+
+
+@numba.njit(cache=True)
+def _position_step(
+    g: tuple[float, float, float, float, float, float, float, float, float, float, float, float],
+    pos: Vec3,
+    vel: Vec3,
+    quat: Quat,
+    sp_pos: Vec3,
+    sp_vel_ff: Vec3,
+    sp_yaw: float,
+    integ: Vec3,
+    dt: float,
+    mass: float,
+) -> tuple[Quat, float, Vec3, Vec3]:
+    """One step of the position/velocity cascade (:meth:`PositionController.update`); ``g``:
+    the gains in :class:`PositionGains` order, ``integ``: the velocity integrators (x, y, z)
+    [m/s^2]. Returns (attitude set point, thrust [N], velocity set point [m/s], the new
+    integrators)."""
+    xy_p, xy_vel_p, xy_vel_i, _xy_vel_d, z_p, z_vel_p, z_vel_i, xy_vel_max, z_up, z_dn, acc_hor_max, tilt_max = g
+    vsp = _velocity_setpoint(xy_p, z_p, xy_vel_max, z_up, z_dn, pos, sp_pos, sp_vel_ff)
+    ix, iy, iz = integ
+    vx, vy, vz = vel
+    ex, ey, ez = vsp[0] - vx, vsp[1] - vy, vsp[2] - vz
+    ax = xy_vel_p * ex + ix
+    ay = xy_vel_p * ey + iy
+    az = z_vel_p * ez + iz
+    # horizontal acceleration limit (also bounds the integrators' effect)
+    n = math.hypot(ax, ay)
+    sat_xy = n > acc_hor_max
+    if sat_xy:
+        ax, ay = ax * acc_hor_max / n, ay * acc_hor_max / n
+    if not sat_xy:
+        lim = acc_hor_max
+        ix = _clamp_nb(ix + xy_vel_i * ex * dt, -lim, lim)
+        iy = _clamp_nb(iy + xy_vel_i * ey * dt, -lim, lim)
+    az = _clamp_nb(az, -0.8 * GRAVITY_M_S2, 0.8 * GRAVITY_M_S2)
+    if abs(az) < 0.8 * GRAVITY_M_S2:
+        iz = _clamp_nb(iz + z_vel_i * ez * dt, -0.5 * GRAVITY_M_S2, 0.5 * GRAVITY_M_S2)
+    # specific force wanted (NED): f = a - g
+    fx, fy, fz = ax, ay, az - GRAVITY_M_S2
+    # tilt limit: keep the vertical component, shrink the horizontal one
+    up = -fz
+    hor = math.hypot(fx, fy)
+    max_hor = up * math.tan(tilt_max)
+    if hor > max_hor > 0:
+        fx, fy = fx * max_hor / hor, fy * max_hor / hor
+    fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+    body_z = (-fx / fn, -fy / fn, -fz / fn)
+    q_sp = attitude_from_thrust_dir(body_z, sp_yaw)
+    # project the demand on the current thrust axis (avoids overshoot while tilting)
+    cz = dcm_z(quat)
+    proj = -(fx * cz[0] + fy * cz[1] + fz * cz[2])
+    thrust = mass * max(proj, 0.1 * fn)
+    return q_sp, thrust, vsp, (ix, iy, iz)
+
+
 class PositionController:
     """Position/velocity cascade producing an attitude setpoint and a collective thrust."""
 
     def __init__(self, gains: PositionGains, model: VehicleParams) -> None:
-        self.gains = gains
         self.model = model
         self.int_xy = [0.0, 0.0]
         self.int_z = 0.0
         self.vel_sp: Vec3 = (0.0, 0.0, 0.0)
+        self.set_gains(gains)
 
     def set_gains(self, g: PositionGains) -> None:
         self.gains = g
+        self._g = (
+            float(g.xy_p), float(g.xy_vel_p), float(g.xy_vel_i), float(g.xy_vel_d), float(g.z_p), float(g.z_vel_p),
+            float(g.z_vel_i), float(g.xy_vel_max_m_s), float(g.z_vel_max_up_m_s), float(g.z_vel_max_dn_m_s),
+            float(g.acc_hor_max_m_s2), float(g.tilt_max_rad),
+        )  # fmt: skip
 
     def reset(self) -> None:
         self.int_xy = [0.0, 0.0]
@@ -304,55 +405,22 @@ class PositionController:
 
     def velocity_setpoint(self, state: FlightState, sp: PositionSetpoint) -> Vec3:
         g = self.gains
-        px, py, pz = state.pos_ned_m
-        sx, sy, sz = sp.pos_ned_m
-        fx, fy, fz = sp.vel_ff_ned_m_s
-        vx = fx + (g.xy_p * (sx - px) if math.isfinite(sx) else 0.0)
-        vy = fy + (g.xy_p * (sy - py) if math.isfinite(sy) else 0.0)
-        vz = fz + (g.z_p * (sz - pz) if math.isfinite(sz) else 0.0)
-        n = math.hypot(vx, vy)
-        if n > g.xy_vel_max_m_s:
-            vx, vy = vx * g.xy_vel_max_m_s / n, vy * g.xy_vel_max_m_s / n
-        vz = _clamp(vz, -g.z_vel_max_up_m_s, g.z_vel_max_dn_m_s)
-        return (vx, vy, vz)
+        return _velocity_setpoint(
+            g.xy_p, g.z_p, g.xy_vel_max_m_s, g.z_vel_max_up_m_s, g.z_vel_max_dn_m_s, state.pos_ned_m, sp.pos_ned_m,
+            sp.vel_ff_ned_m_s,
+        )  # fmt: skip
 
     def update(self, state: FlightState, sp: PositionSetpoint, dt: float) -> AttitudeSetpoint:
         """Acceleration demand -> (attitude setpoint, thrust [N]) for the current heading goal."""
-        g = self.gains
-        vsp = self.velocity_setpoint(state, sp)
-        self.vel_sp = vsp
-        vx, vy, vz = state.vel_ned_m_s
-        ex, ey, ez = vsp[0] - vx, vsp[1] - vy, vsp[2] - vz
-        ax = g.xy_vel_p * ex + self.int_xy[0]
-        ay = g.xy_vel_p * ey + self.int_xy[1]
-        az = g.z_vel_p * ez + self.int_z
-        # horizontal acceleration limit (also bounds the integrators' effect)
-        n = math.hypot(ax, ay)
-        sat_xy = n > g.acc_hor_max_m_s2
-        if sat_xy:
-            ax, ay = ax * g.acc_hor_max_m_s2 / n, ay * g.acc_hor_max_m_s2 / n
-        if not sat_xy:
-            lim = g.acc_hor_max_m_s2
-            self.int_xy[0] = _clamp(self.int_xy[0] + g.xy_vel_i * ex * dt, -lim, lim)
-            self.int_xy[1] = _clamp(self.int_xy[1] + g.xy_vel_i * ey * dt, -lim, lim)
-        az = _clamp(az, -0.8 * GRAVITY_M_S2, 0.8 * GRAVITY_M_S2)
-        if abs(az) < 0.8 * GRAVITY_M_S2:
-            self.int_z = _clamp(self.int_z + g.z_vel_i * ez * dt, -0.5 * GRAVITY_M_S2, 0.5 * GRAVITY_M_S2)
-        # specific force wanted (NED): f = a - g
-        fx, fy, fz = ax, ay, az - GRAVITY_M_S2
-        # tilt limit: keep the vertical component, shrink the horizontal one
-        up = -fz
-        hor = math.hypot(fx, fy)
-        max_hor = up * math.tan(g.tilt_max_rad)
-        if hor > max_hor > 0:
-            fx, fy = fx * max_hor / hor, fy * max_hor / hor
-        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-        body_z = (-fx / fn, -fy / fn, -fz / fn)
-        q_sp = attitude_from_thrust_dir(body_z, sp.yaw_rad)
-        # project the demand on the current thrust axis (avoids overshoot while tilting)
-        cz = dcm_z(state.quat_wxyz)
-        proj = -(fx * cz[0] + fy * cz[1] + fz * cz[2])
-        thrust = self.model.mass_kg * max(proj, 0.1 * fn)
+        ix = self.int_xy
+        sx, sy, sz = sp.pos_ned_m
+        fx, fy, fz = sp.vel_ff_ned_m_s
+        # floats for the kernel (a set point given in integers would compile another variant)
+        q_sp, thrust, self.vel_sp, integ = _position_step(
+            self._g, state.pos_ned_m, state.vel_ned_m_s, state.quat_wxyz, (float(sx), float(sy), float(sz)),
+            (float(fx), float(fy), float(fz)), float(sp.yaw_rad), (ix[0], ix[1], self.int_z), dt, self.model.mass_kg,
+        )  # fmt: skip
+        ix[0], ix[1], self.int_z = integ
         return AttitudeSetpoint(q_sp, thrust)
 
 

@@ -30,6 +30,7 @@ Vec3 = tuple[float, float, float]
 
 BARO_OFFSET_TAU_S = 5.0  # time constant of the baro-to-GPS height offset learned in flight [s]
 Array = npt.NDArray[np.float64]
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
 @numba.njit(cache=True)
@@ -73,6 +74,7 @@ def _kf_update(P: Array, X: Array, col0: int, col1: int, row: int, z0: float, z1
             P[i, j] -= k[i] * prow[j]
 
 
+@numba.njit(cache=True)
 def quat_rotate(q: Quat, v: Vec3) -> Vec3:
     """R(q) @ v (body -> world)."""
     w, x, y, z = q
@@ -88,12 +90,14 @@ def quat_rotate(q: Quat, v: Vec3) -> Vec3:
     )
 
 
+@numba.njit(cache=True)
 def quat_rotate_inv(q: Quat, v: Vec3) -> Vec3:
     """R(q)^T @ v (world -> body)."""
     w, x, y, z = q
     return quat_rotate((w, -x, -y, -z), v)
 
 
+@numba.njit(cache=True)
 def quat_integrate(q: Quat, wx: float, wy: float, wz: float, dt: float) -> Quat:
     """q * exp(0.5 * omega * dt) for a body-frame angular velocity, renormalised."""
     ang = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
@@ -111,6 +115,68 @@ def quat_integrate(q: Quat, wx: float, wy: float, wz: float, dt: float) -> Quat:
     if nw < 0:
         n = -n
     return (nw / n, nx / n, ny / n, nz / n)
+
+
+@numba.njit(cache=True)
+def _attitude_step(
+    q: Quat,
+    bias: Vec3,
+    dt: float,
+    gyro: Vec3,
+    use_accel: bool,
+    accel: Vec3,
+    use_mag: bool,
+    mag: Vec3,
+    kin_accel_ned: Vec3,
+    w_acc: float,
+    acc_weight_scale: float,
+    w_mag: float,
+    mag_declination_rad: float,
+    learn_bias: bool,
+    w_gyro_bias: float,
+    gyro_bias_max_rad_s: float,
+) -> tuple[Quat, Vec3, Vec3, float, bool]:
+    """One complementary-filter step (:meth:`AttitudeEstimator.update`): returns (the new
+    attitude, the new gyro bias [rad/s], the bias-corrected rates [rad/s], the magnetometer
+    heading error [rad], whether the magnetometer was used)."""
+    bx, by, bz = bias
+    cx = cy = cz = 0.0
+    if use_accel:
+        ax, ay, az = accel
+        na = math.sqrt(ax * ax + ay * ay + az * az)
+        # expected specific force in world: a - g
+        ex, ey, ez = kin_accel_ned[0], kin_accel_ned[1], kin_accel_ned[2] - GRAVITY_M_S2
+        fx, fy, fz = quat_rotate_inv(q, (ex, ey, ez))
+        nf = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if na > 1.0 and nf > 1.0:
+            ax, ay, az = ax / na, ay / na, az / na
+            fx, fy, fz = fx / nf, fy / nf, fz / nf
+            w = w_acc * acc_weight_scale
+            # corr = meas x est moves the estimated vector towards the measured one
+            cx += (ay * fz - az * fy) * w
+            cy += (az * fx - ax * fz) * w
+            cz += (ax * fy - ay * fx) * w
+    yaw_err = 0.0
+    mag_used = False
+    if use_mag:
+        mwx, mwy, _ = quat_rotate(q, mag)
+        if mwx * mwx + mwy * mwy > 1e-8:
+            yaw_err = math.atan2(mwy, mwx) - mag_declination_rad
+            mag_used = True
+            # rotate the estimate about world down by -yaw_err
+            dx, dy, dz = quat_rotate_inv(q, (0.0, 0.0, -yaw_err * w_mag))
+            cx += dx
+            cy += dy
+            cz += dz
+    if learn_bias:
+        lim = gyro_bias_max_rad_s
+        k = w_gyro_bias * dt
+        bx = min(lim, max(-lim, bx - cx * k))
+        by = min(lim, max(-lim, by - cy * k))
+        bz = min(lim, max(-lim, bz - cz * k))
+    wx, wy, wz = gyro[0] - bx, gyro[1] - by, gyro[2] - bz
+    qn = quat_integrate(q, wx + cx, wy + cy, wz + cz, dt)
+    return qn, (bx, by, bz), (wx, wy, wz), yaw_err, mag_used
 
 
 @dataclass(frozen=True)
@@ -178,44 +244,20 @@ class AttitudeEstimator:
         filter, so that the accelerometer is compared with the specific force it should show.
         """
         g = self.gains
-        q = self.q
-        bx, by, bz = self.gyro_bias
-        cx = cy = cz = 0.0
-        if accel is not None and g.w_acc > 0.0:
-            ax, ay, az = accel
-            na = math.sqrt(ax * ax + ay * ay + az * az)
-            # expected specific force in world: a - g
-            ex, ey, ez = kin_accel_ned[0], kin_accel_ned[1], kin_accel_ned[2] - GRAVITY_M_S2
-            fx, fy, fz = quat_rotate_inv(q, (ex, ey, ez))
-            nf = math.sqrt(fx * fx + fy * fy + fz * fz)
-            if na > 1.0 and nf > 1.0:
-                ax, ay, az = ax / na, ay / na, az / na
-                fx, fy, fz = fx / nf, fy / nf, fz / nf
-                w = g.w_acc * self.acc_weight_scale
-                # corr = meas x est moves the estimated vector towards the measured one
-                cx += (ay * fz - az * fy) * w
-                cy += (az * fx - ax * fz) * w
-                cz += (ax * fy - ay * fx) * w
-        if mag is not None and g.w_mag > 0.0:
-            mwx, mwy, _ = quat_rotate(q, mag)
-            if mwx * mwx + mwy * mwy > 1e-8:
-                yaw_err = math.atan2(mwy, mwx) - g.mag_declination_rad
-                self.yaw_innovation_rad = yaw_err
-                # rotate the estimate about world down by -yaw_err
-                dx, dy, dz = quat_rotate_inv(q, (0.0, 0.0, -yaw_err * g.w_mag))
-                cx += dx
-                cy += dy
-                cz += dz
-        if self.bias_learning and g.w_gyro_bias > 0.0:
-            lim = g.gyro_bias_max_rad_s
-            k = g.w_gyro_bias * dt
-            bx = min(lim, max(-lim, bx - cx * k))
-            by = min(lim, max(-lim, by - cy * k))
-            bz = min(lim, max(-lim, bz - cz * k))
-            self.gyro_bias = (bx, by, bz)
-        wx, wy, wz = gyro[0] - bx, gyro[1] - by, gyro[2] - bz
-        self.q = quat_integrate(q, wx + cx, wy + cy, wz + cz, dt)
-        return (wx, wy, wz)
+        use_accel = accel is not None and g.w_acc > 0.0
+        use_mag = mag is not None and g.w_mag > 0.0
+        learn = self.bias_learning and g.w_gyro_bias > 0.0
+        q, bias, rates, yaw_err, mag_used = _attitude_step(
+            self.q, self.gyro_bias, dt, gyro, use_accel, accel if accel is not None else _ZERO3, use_mag,
+            mag if mag is not None else _ZERO3, kin_accel_ned, g.w_acc, self.acc_weight_scale, g.w_mag,
+            g.mag_declination_rad, learn, g.w_gyro_bias, g.gyro_bias_max_rad_s,
+        )  # fmt: skip
+        self.q = q
+        if learn:
+            self.gyro_bias = bias
+        if mag_used:
+            self.yaw_innovation_rad = yaw_err
+        return rates
 
 
 @dataclass(frozen=True)

@@ -13,22 +13,38 @@ free-running simulator's clock starts with that packet).
 from __future__ import annotations
 
 from autopilot.allocation import Allocator
+from autopilot.control import euler_of, nominal_wrench
 from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
+from autopilot.core import Autopilot
 from autopilot.estimator import PositionEstimator, PositionNoise
 from autopilot.fdi import FdiConfig, RotorFaultDetector
 from autopilot.ftc.spin_controller import SpinConfig, SpinController
-from ftc_common.vehicle import VehicleParams
+from autopilot.params import ParamStore
+from ftc_common.messages import GpsFix, ImuFrame
+from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 WARM_FRAMES = 3
 ZERO = (0.0, 0.0, 0.0)
 
 
 def warm_up(model: VehicleParams) -> None:
-    """Run the position filter's kernels, the allocator (nominal and partial), the rotor fault
+    """Run the frame path (a scratch autopilot core on synthetic sensor frames, the control
+    cascade), the position filter's kernels (GPS and baro fused), the allocator (nominal and partial), the rotor fault
     detector (in the air) and the spinning controller's MPC after a loss of rotor 1 (OSQP set-up
     and solves) on scratch objects for ``model``; nothing of the flight's state is touched. The
     planned spin-up is not run here: planning once costs more than a second of wall time (its
     cost at the switch is what the frame budget reports)."""
+    # the frame path on a scratch core: estimator (both filters), sensor checks, commander
+    ap = Autopilot(model, ParamStore())
+    for k in range(2 * WARM_FRAMES):
+        imu = ImuFrame(k * 4000, (0.0, 0.0, -GRAVITY_M_S2), ZERO, (0.2, 0.0, 0.4), 1013.25, 0.0, 20.0, 0x1FFF)
+        gps = GpsFix(k * 4000, 47.0, 8.0, 400.0, ZERO, 0.5, 0.8, 3, 10)
+        ap.on_frame(imu, gps)
+    st = FlightState(4000, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -GRAVITY_M_S2))
+    for _ in range(WARM_FRAMES):  # the cascade (the core runs it only when flying)
+        att_sp = ap.pos_ctrl.update(st, PositionSetpoint((0.0, 0.0, -10.0)), 0.004)
+        nominal_wrench(att_sp, st, ap.att_ctrl, ap.rate_ctrl, 0.004)
+        euler_of(st.quat_wxyz)
     pos = PositionEstimator(PositionNoise())
     pos.reset(ZERO, ZERO)
     for _ in range(WARM_FRAMES):
