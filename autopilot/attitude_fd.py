@@ -69,7 +69,7 @@ class AttitudeFailureDetector:
         self._was_in_air = in_air
         if not in_air or suspended:
             self._roll_since_us = self._pitch_since_us = None
-            self.status = AttitudeFdStatus()
+            self.status = _NOMINAL
             return self.status
         self._roll_since_us = _since(
             self._roll_since_us, time_us, c.roll_max_rad > 0 and abs(roll_rad) > c.roll_max_rad
@@ -79,16 +79,19 @@ class AttitudeFailureDetector:
         )
         roll = self._roll_since_us is not None and (time_us - self._roll_since_us) * 1e-6 >= c.roll_trigger_s
         pitch = self._pitch_since_us is not None and (time_us - self._pitch_since_us) * 1e-6 >= c.pitch_trigger_s
-        new = (roll or pitch) and not self.status.failed
+        if not (roll or pitch):  # the usual step: nothing exceeded (a shared immutable status)
+            self.status = _NOMINAL
+            return self.status
+        new = not self.status.failed
         t0 = self._takeoff_us
         lockdown = (
-            (roll or pitch)
-            and c.lockdown_after_takeoff_s > 0
-            and t0 is not None
-            and (time_us - t0) * 1e-6 <= c.lockdown_after_takeoff_s
+            c.lockdown_after_takeoff_s > 0 and t0 is not None and (time_us - t0) * 1e-6 <= c.lockdown_after_takeoff_s
         )
         self.status = AttitudeFdStatus(roll, pitch, new, lockdown)
         return self.status
+
+
+_NOMINAL = AttitudeFdStatus()
 
 
 def _since(start_us: int | None, time_us: int, exceeded: bool) -> int | None:

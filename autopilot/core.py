@@ -181,6 +181,7 @@ class Autopilot:
         self.emergency = False
         self.failsafe = False
         self.extra: dict[str, float] = {}
+        self._lam_keys = tuple(f"LAM{i + 1}" for i in range(model.n_rotors))  # extra[] keys of the estimates
         self.spin: SpinController | PiSpinController | None = None
         # failure controllers built ahead (:meth:`prepare_spin`), by lost rotors
         self._spin_ready: dict[tuple[int, ...], _ReadySpin] = {}
@@ -790,8 +791,7 @@ class Autopilot:
             gyro = (math.nan, math.nan, math.nan)
         fs = self.detector.update(imu.time_us, gyro, imu.accel_frd_m_s2, self.speed_cmd, in_air)
         self.fault_status = fs
-        for i, lam in enumerate(fs.effectiveness_est):
-            self.extra[f"LAM{i + 1}"] = lam
+        self.extra.update(zip(self._lam_keys, fs.effectiveness_est, strict=True))
         if any(fs.failed):
             self.effectiveness = tuple(
                 max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(fs.effectiveness_est, fs.failed, strict=True)

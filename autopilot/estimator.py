@@ -16,11 +16,16 @@ maths (it runs at 250 Hz inside a lockstep loop that should run 20x faster than 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numba
 import numpy as np
 import numpy.typing as npt
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from ftc_common.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ImuFrame
 from ftc_common.vehicle import GRAVITY_M_S2
@@ -33,11 +38,31 @@ Array = npt.NDArray[np.float64]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
+@intrinsic
+def _fma_intrinsic(typingctx: object, a: types.Float, b: types.Float, c: types.Float) -> tuple[object, object]:
+    """a * b + c rounded once (LLVM's ``llvm.fma``; libm's ``fma`` where the CPU has none)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context: object, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+_fma = cast(Callable[[float, float, float], float], _fma_intrinsic)  # as the kernels call it
+
+
 @numba.njit(cache=True)
 def _kf_predict(X: Array, P_xy: Array, P_z: Array, F: Array, Q: Array, a: Array, dt: float, kin: Array) -> None:
     """Position filter prediction in place: ``X`` (rows position, velocity, accel bias; one
     column per NED axis) with the NED acceleration ``a`` [m/s^2] over ``dt`` [s]; both
-    covariances ``P <- F P F^T + Q``; ``kin`` gets the bias-corrected acceleration."""
+    covariances ``P <- F P F^T + Q``; ``kin`` gets the bias-corrected acceleration.
+
+    The 3x3 products sum as the numpy/OpenBLAS version did on x86-64 with FMA (first product,
+    then two fused multiply-adds), so that the flights stay bit-identical to it; now they no
+    longer depend on which BLAS kernel the machine picks."""
     hdt2 = 0.5 * dt * dt
     for j in range(3):
         acc = a[j] - X[2, j]
@@ -48,10 +73,10 @@ def _kf_predict(X: Array, P_xy: Array, P_z: Array, F: Array, Q: Array, a: Array,
     for P in (P_xy, P_z):
         for i in range(3):
             for j in range(3):
-                fp[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
+                fp[i, j] = _fma(F[i, 2], P[2, j], _fma(F[i, 1], P[1, j], F[i, 0] * P[0, j]))
         for i in range(3):
             for j in range(3):
-                P[i, j] = (fp[i, 0] * F[j, 0] + fp[i, 1] * F[j, 1] + fp[i, 2] * F[j, 2]) + Q[i, j]
+                P[i, j] = _fma(fp[i, 2], F[j, 2], _fma(fp[i, 1], F[j, 1], fp[i, 0] * F[j, 0])) + Q[i, j]
 
 
 @numba.njit(cache=True)

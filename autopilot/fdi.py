@@ -694,6 +694,7 @@ class RotorFaultDetector:
         self._warmup_us = round(config.warmup_s * 1e6)
         self._min_ev2 = config.min_evidence**2
         self._no_settled = (False,) * n
+        self._no_times: tuple[int | None, ...] = (None,) * n
         self.reset()
 
     def reset(self) -> None:
@@ -804,13 +805,18 @@ class RotorFaultDetector:
             if prev_t is None:
                 # first sample: assume the motors are at the command (restart in flight)
                 self._w_model[:] = cmd
-        lam = self._S[_LAM].tolist()
+        lam = tuple(self._S[_LAM].tolist())
+        if self._first_failed < 0:  # nothing declared: no rotor failed, none lost, no times
+            return FaultStatus(
+                time_us, lam, self._no_settled, self._no_settled, newly, self._no_times, active, yaw_alarm,
+                self._no_settled,
+            )  # fmt: skip
         for i in range(self._n):
             if self._failed[i]:
                 self._complete[i] = lam[i] < cfg.off_threshold
         return FaultStatus(
             time_us,
-            tuple(lam),
+            lam,
             tuple(self._failed),
             tuple(self._complete),
             newly,

@@ -4,9 +4,12 @@ Run: ``python bench/lockstep_rtf.py [--quick] [--vehicle eth]``. Prints tables:
 
 1. ``sim.physics.step`` (numba RK4) steps per second in-process;
 2. the in-process coupled pair (``gcs_tools.inprocess.InProcessPair``, hovering) frames per
-   second and real-time factor, and a cProfile of it grouped by subsystem (physics, sensors,
-   estimator, control/allocation, fault detection, commander), plus the MAVLink codec cost per
-   frame that only the UDP pair pays (HIL_SENSOR + HIL_ACTUATOR_CONTROLS encode and decode);
+   second and real-time factor (wall and CPU time: the CPU time of the thread is what the
+   frame costs on a shared machine), its CPU time per frame split by subsystem (timers around
+   the sim's and the autopilot core's calls), and a cProfile of it grouped by subsystem
+   (physics, sensors, estimator, control/allocation, fault detection, commander), plus the
+   MAVLink codec cost per frame that only the UDP pair pays (HIL_SENSOR +
+   HIL_ACTUATOR_CONTROLS encode and decode);
 3. the real processes over UDP at ``--speed 0``: simulated time (HIL_STATE_QUATERNION
    ``time_usec`` and SYSTEM_TIME ``time_boot_ms``) against the wall clock over ~20 s (5 s quick);
 4. at ``--speed 1``: simulated minus wall time (drift) over 60 s (15 s quick).
@@ -78,17 +81,72 @@ def hovering_pair(vehicle: str) -> InProcessPair:
     return pair
 
 
-def inprocess_rate(vehicle: str, sim_seconds: float) -> tuple[float, float]:
-    """(frames per wall second, real-time factor) of the hovering in-process pair."""
+def inprocess_rate(vehicle: str, sim_seconds: float) -> tuple[float, float, float]:
+    """(frames per wall second, real-time factor, CPU us per frame) of the hovering in-process
+    pair (CPU: ``time.thread_time``, which time spent waiting for a core does not inflate)."""
     pair = hovering_pair(vehicle)
     f0, t_sim0 = 0, pair.t_s
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     end = t_sim0 + sim_seconds
     while pair.t_s < end:
         pair.step()
         f0 += 1
+    cpu = time.thread_time() - c0
     wall = time.perf_counter() - t0
-    return f0 / wall, (pair.t_s - t_sim0) / wall
+    return f0 / wall, (pair.t_s - t_sim0) / wall, cpu / f0 * 1e6
+
+
+# (label, object path from the pair, method): the calls timed per frame. Nested rows are
+# inside the row above them (the autopilot's frame contains the rest of its rows).
+_TIMED = (
+    ("sim: sensor_frame (sensors, environment)", "sim", "sensor_frame"),
+    ("sim: advance (physics, motors, faults)", "sim", "advance"),
+    ("autopilot: on_frame (all of the autopilot core)", "ap", "on_frame"),
+    ("  estimator (attitude + position filters)", "ap.estimator", "update"),
+    ("  sensor fault checks (IMU, baro, GPS)", "ap.sensor_fdi", "update_imu"),
+    ("  commander", "ap.commander", "update"),
+    ("  position control", "ap.pos_ctrl", "update"),
+    ("  attitude + rate control", "ap.att_ctrl", "update"),
+    ("  attitude + rate control", "ap.rate_ctrl", "update"),
+    ("  allocation", "ap.allocator", "allocate"),
+    ("  rotor fault detection", "ap.detector", "update"),
+    ("  attitude failure check", "ap.attitude_fd", "update"),
+)
+
+
+def subsystem_us(vehicle: str, sim_seconds: float) -> tuple[list[tuple[str, float]], float]:
+    """CPU us per frame (``time.thread_time``) of each row of ``_TIMED`` while hovering, and the
+    whole frame's; each timer adds ~0.3 us to the row it wraps (and to the frame)."""
+    pair = hovering_pair(vehicle)
+    acc: dict[str, float] = {}
+    clock = time.thread_time
+
+    def wrap(obj: object, name: str, label: str) -> None:
+        fn = getattr(obj, name)
+        acc.setdefault(label, 0.0)
+
+        def timed(*a: object, **k: object) -> object:
+            t0 = clock()
+            out = fn(*a, **k)
+            acc[label] += clock() - t0
+            return out
+
+        setattr(obj, name, timed)
+
+    for label, path, method in _TIMED:
+        obj: object = pair
+        for part in path.split("."):
+            obj = getattr(obj, part)
+        wrap(obj, method, label)
+    n = 0
+    end = pair.t_s + sim_seconds
+    c0 = clock()
+    while pair.t_s < end:
+        pair.step()
+        n += 1
+    frame = (clock() - c0) / n * 1e6
+    return [(label, v / n * 1e6) for label, v in acc.items()], frame
 
 
 def profile_pair(vehicle: str, sim_seconds: float) -> list[tuple[str, float]]:
@@ -316,12 +374,27 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min)")
     print(f"== in-process (vehicle {args.vehicle}) ==")
     steps = physics_rate(args.vehicle, 1.0 if args.quick else 2.0)
-    fps, rtf = inprocess_rate(args.vehicle, 5.0 if args.quick else 20.0)
+    fps, rtf, cpu_us = inprocess_rate(args.vehicle, 5.0 if args.quick else 20.0)
     codec = codec_us_per_frame()
     print(f"{'path':<58} {'rate':>14} {'us each':>9} {'RTF':>7}")
     print(f"{'physics.step (numba RK4, 1 ms)':<58} {steps:>10,.0f} /s {1e6 / steps:>9.2f} {steps * 1e-3:>6.0f}x")
     print(f"{'InProcessPair hover (sim+autopilot cores, frames)':<58} {fps:>10,.0f} /s {1e6 / fps:>9.1f} {rtf:>6.1f}x")
+    cpu_rtf = 4000.0 / cpu_us
+    label = "  the same, CPU time of the thread per frame"
+    print(f"{label:<58} {1e6 / cpu_us:>10,.0f} /s {cpu_us:>9.1f} {cpu_rtf:>6.1f}x")
     print(f"{'pymavlink codec per frame (HIL_SENSOR + ACTUATOR, enc+dec)':<58} {'':>14} {codec:>9.1f}")
+
+    print("\n== CPU time per in-process frame by subsystem (hovering; thread_time around each call) ==")
+    sub_rows, frame_us = subsystem_us(args.vehicle, 2.0 if args.quick else 5.0)
+    merged: dict[str, float] = {}
+    for label, us in sub_rows:
+        merged[label] = merged.get(label, 0.0) + us
+    for label, us in merged.items():
+        print(f"  {label:<62} {us:7.1f} us")
+    ap_us = merged.get("autopilot: on_frame (all of the autopilot core)", 0.0)
+    inner = sum(us for label, us in merged.items() if label.startswith("  "))
+    print(f"  {'  autopilot core glue (the rest of on_frame)':<62} {ap_us - inner:7.1f} us")
+    print(f"  {'whole frame (with the pair glue and the timers)':<62} {frame_us:7.1f} us")
 
     print("\n== where the in-process pair's time goes (cProfile tottime share, hovering) ==")
     for name, share in profile_pair(args.vehicle, 2.0 if args.quick else 5.0):
