@@ -16,9 +16,16 @@ maths (it runs at 250 Hz inside a lockstep loop that should run 20x faster than 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
+import numba
 import numpy as np
+import numpy.typing as npt
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 from ftc_common.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ImuFrame
 from ftc_common.vehicle import GRAVITY_M_S2
@@ -27,8 +34,72 @@ Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
 
 BARO_OFFSET_TAU_S = 5.0  # time constant of the baro-to-GPS height offset learned in flight [s]
+Array = npt.NDArray[np.float64]
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
+@intrinsic
+def _fma_intrinsic(typingctx: object, a: types.Float, b: types.Float, c: types.Float) -> tuple[object, object]:
+    """a * b + c rounded once (LLVM's ``llvm.fma``; libm's ``fma`` where the CPU has none)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context: object, builder: ir.IRBuilder, signature: object, args: list[ir.Value]) -> ir.Value:
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+_fma = cast(Callable[[float, float, float], float], _fma_intrinsic)  # as the kernels call it
+
+
+@numba.njit(cache=True)
+def _kf_predict(X: Array, P_xy: Array, P_z: Array, F: Array, Q: Array, a: Array, dt: float, kin: Array) -> None:
+    """Position filter prediction in place: ``X`` (rows position, velocity, accel bias; one
+    column per NED axis) with the NED acceleration ``a`` [m/s^2] over ``dt`` [s]; both
+    covariances ``P <- F P F^T + Q``; ``kin`` gets the bias-corrected acceleration.
+
+    The 3x3 products sum as the numpy/OpenBLAS version did on x86-64 with FMA (first product,
+    then two fused multiply-adds), so that the flights stay bit-identical to it; now they no
+    longer depend on which BLAS kernel the machine picks."""
+    hdt2 = 0.5 * dt * dt
+    for j in range(3):
+        acc = a[j] - X[2, j]
+        X[0, j] += X[1, j] * dt + hdt2 * acc
+        X[1, j] += acc * dt
+        kin[j] = acc
+    fp = np.empty((3, 3))
+    for P in (P_xy, P_z):
+        for i in range(3):
+            for j in range(3):
+                fp[i, j] = _fma(F[i, 2], P[2, j], _fma(F[i, 1], P[1, j], F[i, 0] * P[0, j]))
+        for i in range(3):
+            for j in range(3):
+                P[i, j] = _fma(fp[i, 2], F[j, 2], _fma(fp[i, 1], F[j, 1], fp[i, 0] * F[j, 0])) + Q[i, j]
+
+
+@numba.njit(cache=True)
+def _kf_update(P: Array, X: Array, col0: int, col1: int, row: int, z0: float, z1: float, r2: float) -> None:
+    """Kalman update in place of the state columns ``col0 .. col1 - 1`` (one or two axes
+    sharing ``P``) with a measurement of state ``row`` (``z0``, ``z1``: per column), noise
+    variance ``r2``."""
+    s = P[row, row] + r2
+    k = np.empty(3)
+    prow = np.empty(3)
+    for i in range(3):
+        k[i] = P[i, row] / s
+        prow[i] = P[row, i]
+    for c in range(col0, col1):
+        innov = (z0 if c == col0 else z1) - X[row, c]
+        for i in range(3):
+            X[i, c] += k[i] * innov
+    for i in range(3):
+        for j in range(3):
+            P[i, j] -= k[i] * prow[j]
+
+
+@numba.njit(cache=True)
 def quat_rotate(q: Quat, v: Vec3) -> Vec3:
     """R(q) @ v (body -> world)."""
     w, x, y, z = q
@@ -44,12 +115,14 @@ def quat_rotate(q: Quat, v: Vec3) -> Vec3:
     )
 
 
+@numba.njit(cache=True)
 def quat_rotate_inv(q: Quat, v: Vec3) -> Vec3:
     """R(q)^T @ v (world -> body)."""
     w, x, y, z = q
     return quat_rotate((w, -x, -y, -z), v)
 
 
+@numba.njit(cache=True)
 def quat_integrate(q: Quat, wx: float, wy: float, wz: float, dt: float) -> Quat:
     """q * exp(0.5 * omega * dt) for a body-frame angular velocity, renormalised."""
     ang = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
@@ -67,6 +140,68 @@ def quat_integrate(q: Quat, wx: float, wy: float, wz: float, dt: float) -> Quat:
     if nw < 0:
         n = -n
     return (nw / n, nx / n, ny / n, nz / n)
+
+
+@numba.njit(cache=True)
+def _attitude_step(
+    q: Quat,
+    bias: Vec3,
+    dt: float,
+    gyro: Vec3,
+    use_accel: bool,
+    accel: Vec3,
+    use_mag: bool,
+    mag: Vec3,
+    kin_accel_ned: Vec3,
+    w_acc: float,
+    acc_weight_scale: float,
+    w_mag: float,
+    mag_declination_rad: float,
+    learn_bias: bool,
+    w_gyro_bias: float,
+    gyro_bias_max_rad_s: float,
+) -> tuple[Quat, Vec3, Vec3, float, bool]:
+    """One complementary-filter step (:meth:`AttitudeEstimator.update`): returns (the new
+    attitude, the new gyro bias [rad/s], the bias-corrected rates [rad/s], the magnetometer
+    heading error [rad], whether the magnetometer was used)."""
+    bx, by, bz = bias
+    cx = cy = cz = 0.0
+    if use_accel:
+        ax, ay, az = accel
+        na = math.sqrt(ax * ax + ay * ay + az * az)
+        # expected specific force in world: a - g
+        ex, ey, ez = kin_accel_ned[0], kin_accel_ned[1], kin_accel_ned[2] - GRAVITY_M_S2
+        fx, fy, fz = quat_rotate_inv(q, (ex, ey, ez))
+        nf = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if na > 1.0 and nf > 1.0:
+            ax, ay, az = ax / na, ay / na, az / na
+            fx, fy, fz = fx / nf, fy / nf, fz / nf
+            w = w_acc * acc_weight_scale
+            # corr = meas x est moves the estimated vector towards the measured one
+            cx += (ay * fz - az * fy) * w
+            cy += (az * fx - ax * fz) * w
+            cz += (ax * fy - ay * fx) * w
+    yaw_err = 0.0
+    mag_used = False
+    if use_mag:
+        mwx, mwy, _ = quat_rotate(q, mag)
+        if mwx * mwx + mwy * mwy > 1e-8:
+            yaw_err = math.atan2(mwy, mwx) - mag_declination_rad
+            mag_used = True
+            # rotate the estimate about world down by -yaw_err
+            dx, dy, dz = quat_rotate_inv(q, (0.0, 0.0, -yaw_err * w_mag))
+            cx += dx
+            cy += dy
+            cz += dz
+    if learn_bias:
+        lim = gyro_bias_max_rad_s
+        k = w_gyro_bias * dt
+        bx = min(lim, max(-lim, bx - cx * k))
+        by = min(lim, max(-lim, by - cy * k))
+        bz = min(lim, max(-lim, bz - cz * k))
+    wx, wy, wz = gyro[0] - bx, gyro[1] - by, gyro[2] - bz
+    qn = quat_integrate(q, wx + cx, wy + cy, wz + cz, dt)
+    return qn, (bx, by, bz), (wx, wy, wz), yaw_err, mag_used
 
 
 @dataclass(frozen=True)
@@ -134,44 +269,20 @@ class AttitudeEstimator:
         filter, so that the accelerometer is compared with the specific force it should show.
         """
         g = self.gains
-        q = self.q
-        bx, by, bz = self.gyro_bias
-        cx = cy = cz = 0.0
-        if accel is not None and g.w_acc > 0.0:
-            ax, ay, az = accel
-            na = math.sqrt(ax * ax + ay * ay + az * az)
-            # expected specific force in world: a - g
-            ex, ey, ez = kin_accel_ned[0], kin_accel_ned[1], kin_accel_ned[2] - GRAVITY_M_S2
-            fx, fy, fz = quat_rotate_inv(q, (ex, ey, ez))
-            nf = math.sqrt(fx * fx + fy * fy + fz * fz)
-            if na > 1.0 and nf > 1.0:
-                ax, ay, az = ax / na, ay / na, az / na
-                fx, fy, fz = fx / nf, fy / nf, fz / nf
-                w = g.w_acc * self.acc_weight_scale
-                # corr = meas x est moves the estimated vector towards the measured one
-                cx += (ay * fz - az * fy) * w
-                cy += (az * fx - ax * fz) * w
-                cz += (ax * fy - ay * fx) * w
-        if mag is not None and g.w_mag > 0.0:
-            mwx, mwy, _ = quat_rotate(q, mag)
-            if mwx * mwx + mwy * mwy > 1e-8:
-                yaw_err = math.atan2(mwy, mwx) - g.mag_declination_rad
-                self.yaw_innovation_rad = yaw_err
-                # rotate the estimate about world down by -yaw_err
-                dx, dy, dz = quat_rotate_inv(q, (0.0, 0.0, -yaw_err * g.w_mag))
-                cx += dx
-                cy += dy
-                cz += dz
-        if self.bias_learning and g.w_gyro_bias > 0.0:
-            lim = g.gyro_bias_max_rad_s
-            k = g.w_gyro_bias * dt
-            bx = min(lim, max(-lim, bx - cx * k))
-            by = min(lim, max(-lim, by - cy * k))
-            bz = min(lim, max(-lim, bz - cz * k))
-            self.gyro_bias = (bx, by, bz)
-        wx, wy, wz = gyro[0] - bx, gyro[1] - by, gyro[2] - bz
-        self.q = quat_integrate(q, wx + cx, wy + cy, wz + cz, dt)
-        return (wx, wy, wz)
+        use_accel = accel is not None and g.w_acc > 0.0
+        use_mag = mag is not None and g.w_mag > 0.0
+        learn = self.bias_learning and g.w_gyro_bias > 0.0
+        q, bias, rates, yaw_err, mag_used = _attitude_step(
+            self.q, self.gyro_bias, dt, gyro, use_accel, accel if accel is not None else _ZERO3, use_mag,
+            mag if mag is not None else _ZERO3, kin_accel_ned, g.w_acc, self.acc_weight_scale, g.w_mag,
+            g.mag_declination_rad, learn, g.w_gyro_bias, g.gyro_bias_max_rad_s,
+        )  # fmt: skip
+        self.q = q
+        if learn:
+            self.gyro_bias = bias
+        if mag_used:
+            self.yaw_innovation_rad = yaw_err
+        return rates
 
 
 @dataclass(frozen=True)
@@ -207,6 +318,8 @@ class PositionEstimator:
         self._dt = -1.0
         self._F = np.eye(3)
         self._Q = np.zeros((3, 3))
+        self._a = np.zeros(3)  # scratch: the prediction's input acceleration
+        self._kin = np.zeros(3)  # scratch: the prediction's bias-corrected acceleration
 
     def reset(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3) -> None:
         self.X[0, :] = pos_ned_m
@@ -227,25 +340,11 @@ class PositionEstimator:
     def predict(self, dt: float, accel_ned_m_s2: Vec3) -> None:
         """Propagate with the measured acceleration in NED (R f + g) [m/s^2]."""
         self._matrices(dt)
-        F = self._F
-        a = np.asarray(accel_ned_m_s2)
-        X = self.X
-        bias = X[2]
-        acc = a - bias
-        X[0] += X[1] * dt + 0.5 * dt * dt * acc
-        X[1] += acc * dt
-        self.kin_accel_ned = (float(acc[0]), float(acc[1]), float(acc[2]))
-        self.P_xy = F @ self.P_xy @ F.T + self._Q
-        self.P_z = F @ self.P_z @ F.T + self._Q
-
-    @staticmethod
-    def _scalar_update(P: np.ndarray, X: np.ndarray, cols: list[int], row: int, z: np.ndarray, r2: float) -> None:
-        """Kalman update of state rows with a measurement of state ``row`` for axes ``cols``."""
-        s = P[row, row] + r2
-        K = P[:, row] / s
-        innov = z - X[row, cols]
-        X[:, cols] += np.outer(K, innov)
-        P -= np.outer(K, P[row, :])
+        a = self._a
+        a[0], a[1], a[2] = accel_ned_m_s2
+        kin = self._kin
+        _kf_predict(self.X, self.P_xy, self.P_z, self._F, self._Q, a, dt, kin)
+        self.kin_accel_ned = (float(kin[0]), float(kin[1]), float(kin[2]))
 
     def update_gps(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3, height: bool | None = None) -> None:
         """Correct with a GPS fix converted to NED about home (``height``: fuse its height;
@@ -254,13 +353,13 @@ class PositionEstimator:
         if not self.initialised:
             self.reset(pos_ned_m, vel_ned_m_s)
             return
-        p = np.asarray(pos_ned_m)
-        v = np.asarray(vel_ned_m_s)
-        self._scalar_update(self.P_xy, self.X, [0, 1], 0, p[:2], n.gps_pos_m**2)
-        self._scalar_update(self.P_xy, self.X, [0, 1], 1, v[:2], n.gps_vel_m_s**2)
+        px, py, pz = pos_ned_m
+        vx, vy, vz = vel_ned_m_s
+        _kf_update(self.P_xy, self.X, 0, 2, 0, px, py, n.gps_pos_m**2)
+        _kf_update(self.P_xy, self.X, 0, 2, 1, vx, vy, n.gps_vel_m_s**2)
         if self.use_gps_height if height is None else height:
-            self._scalar_update(self.P_z, self.X, [2], 0, p[2:], n.gps_alt_m**2)
-        self._scalar_update(self.P_z, self.X, [2], 1, v[2:], n.gps_vel_m_s**2)
+            _kf_update(self.P_z, self.X, 2, 3, 0, pz, 0.0, n.gps_alt_m**2)
+        _kf_update(self.P_z, self.X, 2, 3, 1, vz, 0.0, n.gps_vel_m_s**2)
 
     def update_baro(self, down_m: float, fuse: bool | None = None) -> None:
         """Correct the down position with a barometric height (``fuse``: None = only when the
@@ -282,7 +381,7 @@ class PositionEstimator:
                 else:
                     self.baro_offset_m += err * self._baro_offset_k
             return
-        self._scalar_update(self.P_z, self.X, [2], 0, np.array([down_m - self.baro_offset_m]), self.noise.baro_m**2)
+        _kf_update(self.P_z, self.X, 2, 3, 0, down_m - self.baro_offset_m, 0.0, self.noise.baro_m**2)
 
     def reset_horizontal(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3) -> None:
         """Reset the horizontal position and velocity to a fix (GPS regained after a loss);
