@@ -35,6 +35,8 @@ from autopilot.core import Autopilot
 from autopilot.frame_budget import SPIN_CONTROLLERS, FrameBudget, phase_of
 from autopilot.gcs_link import GcsLink, LinkEvent
 from autopilot.interfaces import AckResult, Severity, StatusText, VehicleSnapshot
+from autopilot.mavlink_mission import mission_current_msg, mission_item_reached_msg
+from autopilot.mission import MissionItem, load_mission, save_mission
 from autopilot.params import ParamStore
 from autopilot.plan_cache import DiskPlanCache, default_dir
 from autopilot.signing import DEFAULT_KEY_FILE, SigningKeyError, SigningState
@@ -48,7 +50,9 @@ from ftc_common.vehicle import VehicleFileError, load_vehicle
 log = logging.getLogger("autopilot")
 
 NAV_DLL_HOLD = 1
+NAV_DLL_RTL = 2
 NAV_DLL_LAND = 3
+DEFAULT_MISSION_FILE = "ftc_mission.json"  # next to the parameter file
 LINK_HOUSEKEEPING_S = 0.02  # wall seconds between polls of links that select() did not flag
 # wall seconds between two reads of the GCS/API links: a flood cannot keep the loop spinning on
 # their sockets (it waits on the simulator alone in between); a poll reads up to 256 datagrams
@@ -74,6 +78,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "whoever made it (GCS, --set, autotuner; default ./ftc_params.json; a corrupt file is reported and ignored)",
     )
     ap.add_argument("--tlog", type=Path, default=None, help="record the GCS link to this tlog")
+    ap.add_argument(
+        "--mission",
+        type=Path,
+        default=None,
+        help=f"mission file: loaded at start, saved after every accepted upload or clear (default: "
+        f"{DEFAULT_MISSION_FILE} next to --params; a corrupt file is reported, ignored and kept as FILE.refused)",
+    )
     ap.add_argument(
         "--signing-key",
         type=Path,
@@ -183,6 +194,8 @@ class AutopilotProcess:
             if not r.ok:
                 raise ValueError(f"--set {item}: {r.reason}")
         self.core = Autopilot(model, self.params)
+        self.mission_file = mission_path(getattr(args, "mission", None), self.param_file)
+        self._load_mission()
         t0 = time.perf_counter()
         warm_up(model)
         self.warm_up_s = time.perf_counter() - t0
@@ -201,6 +214,7 @@ class AutopilotProcess:
             tap=self._tap,
             signing=self.signing,
             link_id=0,
+            mission=self.core.commander.nav,
         )
         self.api = GcsLink(
             self.params,
@@ -211,6 +225,7 @@ class AutopilotProcess:
             speed_factor=args.speed,
             signing=self.signing,
             link_id=1,
+            mission=self.core.commander.nav,
         )
         self.links = (self.gcs, self.api)
         self.running = True
@@ -229,6 +244,51 @@ class AutopilotProcess:
             self.params.save_file(self.param_file)
         except OSError as e:
             log.warning("cannot save parameters to %s after %s changed: %s", self.param_file, name, e)
+
+    def _load_mission(self) -> None:
+        """The mission saved by the previous run (a refused file is kept aside as FILE.refused,
+        like the parameter file); every accepted upload or clear is saved from now on."""
+        path = self.mission_file
+        nav = self.core.commander.nav
+        if path is not None and path.exists():
+            res = load_mission(path)
+            if res.ok:
+                nav.load(res.items, res.current)
+            else:
+                kept = path.with_name(path.name + ".refused")
+                try:
+                    path.replace(kept)
+                    where = f"; kept as {kept}"
+                except OSError:
+                    where = ""
+                print(f"autopilot: {res.error}{where}", file=sys.stderr, flush=True)
+                self.core.say(Severity.WARNING, f"Mission file refused: {res.error.rsplit(': ', 1)[-1]}")
+        if path is not None:
+            nav.on_change.append(self._save_mission)
+
+    def _save_mission(self, items: tuple[MissionItem, ...], current: int) -> None:
+        """Navigator listener: write the mission file after an accepted upload or clear (atomic)."""
+        if self.mission_file is None:
+            return
+        try:
+            save_mission(self.mission_file, items, current)
+        except OSError as e:
+            log.warning("cannot save the mission to %s: %s", self.mission_file, e)
+            self.core.say(Severity.WARNING, f"Mission not saved: {e}")
+
+    def _mission_events(self) -> None:
+        """MISSION_ITEM_REACHED for each item reached, MISSION_CURRENT at once on a change."""
+        reached, changed = self.core.drain_mission_events()
+        if not reached and not changed:
+            return
+        msgs = [mission_item_reached_msg(seq) for seq in reached]
+        if changed:
+            st = self.core.commander.nav.status()
+            in_mission = self.core.commander.mode == Px4Mode.AUTO_MISSION
+            msgs.append(mission_current_msg(st.seq, st.total, int(st.state), in_mission))
+        for link in self.links:
+            for m in msgs:
+                link.broadcast(m)
 
     def _tap(self, raw: bytes) -> None:
         if self.tlog is not None:
@@ -346,6 +406,7 @@ class AutopilotProcess:
             self._link_loss(wall)
             for st in core.drain_texts():
                 self._broadcast(st)
+            self._mission_events()
             snapshot = _LazySnapshot(core)
             for link in self.links:
                 link.service(snapshot, frame.imu.time_us)
@@ -426,6 +487,8 @@ class AutopilotProcess:
             self.core.failsafe = True
             if act == NAV_DLL_LAND:
                 c.request_mode(Px4Mode.AUTO_LAND, "Failsafe: GCS connection lost, landing")
+            elif act == NAV_DLL_RTL:
+                c.request_mode(Px4Mode.AUTO_RTL, "Failsafe: GCS connection lost, returning to launch")
             else:
                 c.request_mode(Px4Mode.AUTO_LOITER, "Failsafe: GCS connection lost, holding")
         elif ev == LinkEvent.REGAINED:
@@ -438,6 +501,15 @@ class AutopilotProcess:
         self.sim.close()
         if self.tlog is not None:
             self.tlog.close()
+
+
+def mission_path(mission: Path | None, param_file: Path | None) -> Path | None:
+    """The mission file: ``--mission`` if given, else next to the parameter file."""
+    if mission is not None:
+        return mission
+    if param_file is None:
+        return None
+    return param_file.parent / DEFAULT_MISSION_FILE
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,6 +12,7 @@ from enum import Enum
 
 from autopilot.control_types import FlightState, PositionSetpoint
 from autopilot.interfaces import AckResult, CommandOutcome, LandedState, Severity, VehicleCommand
+from autopilot.navigator import Navigator
 from ftc_common.geo import geodetic_to_ned
 from ftc_common.px4 import Px4Mode, mode_from_main_sub
 
@@ -21,11 +22,20 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_REPOSITION = 192
+MAV_CMD_DO_SET_MISSION_CURRENT = 224
+MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 FORCE_MAGIC = 21196
 
 IMPLEMENTED_MODES = frozenset(
-    {Px4Mode.AUTO_TAKEOFF, Px4Mode.AUTO_LOITER, Px4Mode.AUTO_LAND, Px4Mode.AUTO_RTL, Px4Mode.POSCTL}
+    {
+        Px4Mode.AUTO_TAKEOFF,
+        Px4Mode.AUTO_LOITER,
+        Px4Mode.AUTO_LAND,
+        Px4Mode.AUTO_RTL,
+        Px4Mode.POSCTL,
+        Px4Mode.AUTO_MISSION,
+    }
 )
 
 
@@ -49,7 +59,6 @@ class CommanderSettings:
     xy_cruise_m_s: float  # MPC_XY_CRUISE
     disarm_land_s: float  # COM_DISARM_LAND
     disarm_preflight_s: float  # COM_DISARM_PRFLT
-    rtl_alt_m: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -67,8 +76,9 @@ class CommanderOutput:
 class Commander:
     """PX4-like mode state machine."""
 
-    def __init__(self, settings: CommanderSettings) -> None:
+    def __init__(self, settings: CommanderSettings, navigator: Navigator | None = None) -> None:
         self.s = settings
+        self.nav = navigator if navigator is not None else Navigator()  # AUTO.MISSION and AUTO.RTL
         self.armed = False
         self.mode = Px4Mode.AUTO_LOITER
         self.landed_state = LandedState.ON_GROUND
@@ -85,7 +95,6 @@ class Commander:
         self.home_lat_deg = 0.0
         self.home_lon_deg = 0.0
         self._state: FlightState | None = None
-        self.rtl_phase = 0
 
     # ----------------------------------------------------------------- helpers
     def _say(self, sev: Severity, text: str) -> None:
@@ -101,7 +110,11 @@ class Commander:
     def _enter(self, mode: Px4Mode, state: FlightState | None) -> None:
         if mode == self.mode:
             return
+        if self.mode == Px4Mode.AUTO_MISSION:
+            self.nav.pause()  # the current item stays: resumed only when asked (MISSION_START, DO_SET_MODE)
         self.mode = mode
+        if mode == Px4Mode.AUTO_MISSION:
+            self.nav.start()
         st = state or self._state
         if st is None:
             return
@@ -114,7 +127,9 @@ class Commander:
             self.hold_sp = (px, py, self.takeoff_target_z)
             self.takeoff_z_ramp = pz
         elif mode == Px4Mode.AUTO_RTL:
-            self.rtl_phase = 0
+            self.nav.rtl_reset()
+        elif mode == Px4Mode.AUTO_MISSION:
+            self.hold_sp = (px, py, pz)
         self._say(Severity.INFO, f"mode {mode.label}")
 
     # ----------------------------------------------------------------- commands
@@ -194,13 +209,57 @@ class Commander:
                 return CommandOutcome(AckResult.UNSUPPORTED, f"mode {mode.label} not implemented")
             if mode == Px4Mode.AUTO_TAKEOFF and not self.in_air and not prearm.ok:
                 return CommandOutcome(AckResult.DENIED, prearm.reason)
+            if mode == Px4Mode.AUTO_MISSION and self.mode != mode:
+                ok, why = self.nav.can_start()
+                if not ok:
+                    return CommandOutcome(AckResult.DENIED, f"mission: {why}")
             self._enter(mode, st)
+            return CommandOutcome(AckResult.ACCEPTED)
+
+        if c == MAV_CMD_MISSION_START:
+            return self._mission_start(cmd)
+
+        if c == MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = p[0]
+            if not math.isfinite(seq) or seq != int(seq) or seq < -1:
+                return CommandOutcome(AckResult.DENIED, "mission current: bad sequence number")
+            if int(p[1]) == 1:  # reset: jump counters and speed back to the uploaded mission's
+                self.nav.replace_mission(self.nav.items, self.nav.current_seq if seq == -1 else int(seq))
+            if seq >= 0 and not self.nav.set_current(int(seq)):
+                return CommandOutcome(AckResult.DENIED, f"mission current: no item {int(seq)}")
             return CommandOutcome(AckResult.ACCEPTED)
 
         if c == MAV_CMD_DO_REPOSITION:
             return self._reposition(cmd)
 
         return CommandOutcome(AckResult.UNSUPPORTED, f"command {c} not supported")
+
+    def _mission_start(self, cmd: VehicleCommand) -> CommandOutcome:
+        """MAV_CMD_MISSION_START: p1 first item (NaN/-1: the current one), p2 last (unused)."""
+        first = cmd.params[0]
+        if not (math.isnan(first) or math.isfinite(first)):
+            return CommandOutcome(AckResult.DENIED, "mission start: bad first item")
+        start_at: int | None = None
+        if math.isfinite(first) and first >= 0:
+            if first != int(first) or first >= len(self.nav.items):
+                return CommandOutcome(AckResult.DENIED, f"mission start: no item {first:g}")
+            start_at = int(first)
+        ok, why = self.nav.can_start()
+        if not ok:
+            return CommandOutcome(AckResult.DENIED, f"mission: {why}")
+        if self.mode == Px4Mode.AUTO_MISSION:
+            self.nav.start(start_at)
+        else:
+            if start_at is not None:
+                self.nav.set_current(start_at)
+            self._enter(Px4Mode.AUTO_MISSION, self._state)
+        return CommandOutcome(AckResult.ACCEPTED)
+
+    def enter_rtl(self, reason: str) -> None:
+        """Switch to AUTO.RTL (a mission's RETURN_TO_LAUNCH item, a failsafe), saying why."""
+        if self.mode != Px4Mode.AUTO_RTL:
+            self._say(Severity.INFO, reason)
+            self._enter(Px4Mode.AUTO_RTL, self._state)
 
     def _reposition(self, cmd: VehicleCommand) -> CommandOutcome:
         p = cmd.params
@@ -268,7 +327,10 @@ class Commander:
         height = -pz
 
         if self.landed_state == LandedState.ON_GROUND:
-            if self.mode == Px4Mode.AUTO_TAKEOFF:
+            mission_takeoff = self.mode == Px4Mode.AUTO_MISSION and self.nav.wants_takeoff()
+            if self.mode == Px4Mode.AUTO_TAKEOFF or mission_takeoff:
+                if mission_takeoff:
+                    self.takeoff_target_z = -self.nav.takeoff_alt_m(state.pos_ned_m)
                 self.landed_state = LandedState.TAKEOFF
                 self.takeoff_z_ramp = pz
                 self.hold_sp = hold = (px, py, self.takeoff_target_z)
@@ -297,7 +359,7 @@ class Commander:
                     self._enter(Px4Mode.AUTO_LOITER, state)
                     self.hold_sp = (hold[0], hold[1], target)
                     hold = self.hold_sp
-            elif height > 0.5 and mode not in (Px4Mode.AUTO_TAKEOFF,):
+            elif height > 0.5 and mode not in (Px4Mode.AUTO_TAKEOFF, Px4Mode.AUTO_MISSION):
                 self.landed_state = LandedState.IN_AIR
             sp = PositionSetpoint(
                 (hold[0], hold[1], self.takeoff_z_ramp), (0.0, 0.0, -s.takeoff_speed_m_s), self.yaw_sp
@@ -305,30 +367,20 @@ class Commander:
             return CommanderOutput(Demand.FLY, sp)
 
         if mode == Px4Mode.AUTO_RTL:
-            n, e, d = hold
-            rtl_d = min(pz, -s.rtl_alt_m)
-            if self.rtl_phase == 0:
-                self.hold_sp = (px, py, rtl_d)
-                self.rtl_phase = 1
-            elif self.rtl_phase == 1 and abs(pz - self.hold_sp[2]) < 0.5:
-                self.hold_sp = (0.0, 0.0, self.hold_sp[2])
-                self.rtl_phase = 2
-            elif self.rtl_phase == 2 and math.hypot(px, py) < 0.5:
-                self.rtl_phase = 3
-                self.hold_sp = (0.0, 0.0, pz)
-                self.landed_state = LandedState.LANDING
-            if self.rtl_phase < 3:
-                return CommanderOutput(Demand.FLY, PositionSetpoint(self.hold_sp, yaw_rad=self.yaw_sp))
-            return self._land_step(state, t)
+            return self.nav.rtl_step(self, state, dt)
+
+        if mode == Px4Mode.AUTO_MISSION:
+            return self.nav.mission_step(self, state, dt)
 
         if mode == Px4Mode.AUTO_LAND:
-            return self._land_step(state, t)
+            return self.land_step(state, t)
 
         # LOITER / POSCTL (no sticks here: hold), and TAKEOFF reached
         self.landed_state = LandedState.IN_AIR
         return CommanderOutput(Demand.FLY, PositionSetpoint(hold, yaw_rad=self.yaw_sp))
 
-    def _land_step(self, state: FlightState, t: int) -> CommanderOutput:
+    def land_step(self, state: FlightState, t: int) -> CommanderOutput:
+        """One step of the landing (AUTO.LAND, and the end of RTL or a mission's NAV_LAND)."""
         s = self.s
         self.landed_state = LandedState.LANDING
         hold = self.hold_sp

@@ -68,6 +68,7 @@ from autopilot.interfaces import (
     VehicleCommand,
     VehicleSnapshot,
 )
+from autopilot.navigator import Navigator, NavSettings
 from autopilot.params import ParamStore
 from autopilot.sensor_fdi import (
     SENSOR_FDI_PARAMS,
@@ -145,7 +146,7 @@ class Autopilot:
         self.allocator = Allocator(model)
         self._E = effectiveness_matrix(model)
         self.estimator = self._make_estimator()
-        self.commander = Commander(self._commander_settings())
+        self.commander = Commander(self._commander_settings(), Navigator(self._nav_settings()))
         self.pos_ctrl = PositionController(self._pos_gains(), model)
         self.att_ctrl = AttitudeController(self._att_gains())
         self.rate_ctrl = RateController(self._rate_gains(), model)
@@ -219,6 +220,20 @@ class Autopilot:
             xy_cruise_m_s=float(p.get("MPC_XY_CRUISE")),
             disarm_land_s=float(p.get("COM_DISARM_LAND")),
             disarm_preflight_s=float(p.get("COM_DISARM_PRFLT")),
+        )
+
+    def _nav_settings(self) -> NavSettings:
+        p = self.params
+        return NavSettings(
+            acc_rad_m=float(p.get("NAV_ACC_RAD")),
+            alt_rad_m=float(p.get("NAV_MC_ALT_RAD")),
+            cruise_m_s=float(p.get("MPC_XY_CRUISE")),
+            yaw_err_deg=float(p.get("MIS_YAW_ERR")),
+            yaw_timeout_s=float(p.get("MIS_YAW_TMT")),
+            takeoff_alt_m=float(p.get("MIS_TAKEOFF_ALT")),
+            rtl_return_alt_m=float(p.get("RTL_RETURN_ALT")),
+            rtl_descend_alt_m=float(p.get("RTL_DESCEND_ALT")),
+            rtl_land_delay_s=float(p.get("RTL_LAND_DELAY")),
         )
 
     def _pos_gains(self) -> PositionGains:
@@ -304,6 +319,8 @@ class Autopilot:
                 self.detector = RotorFaultDetector(self.model, cfg)
             return
         group = name.split("_", 1)[0]
+        if group in ("NAV", "MIS", "RTL") or name == "MPC_XY_CRUISE":
+            self.commander.nav.settings = self._nav_settings()
         if name.startswith("MC_"):
             self.att_ctrl.set_gains(self._att_gains())
             self.rate_ctrl.set_gains(self._rate_gains())
@@ -323,6 +340,10 @@ class Autopilot:
         for sev, text in self.commander.texts:
             self.say(sev, text)
         self.commander.texts.clear()
+        nav = self.commander.nav
+        for sev, text in nav.texts:
+            self.say(sev, text)
+        nav.texts.clear()
         out = list(self.texts)
         self.texts.clear()
         return out
@@ -675,6 +696,7 @@ class Autopilot:
                         sum(f[2] for f in self._home_fixes) / n,
                     )
                     self.commander.set_home(*self.home)
+                    self.commander.nav.home = self.home
                     self.say(Severity.INFO, "home set")
             h = self.home
             if h is not None:
@@ -826,10 +848,25 @@ class Autopilot:
             self.controller = "ftc_partial"
             self.say(Severity.CRITICAL, f"FTC: reallocating around motor {rotor + 1} (lambda {lam:.2f})")
         act = int(self.params.get("COM_ACT_FAIL_ACT"))
+        c = self.commander
+        in_mission = c.mode == Px4Mode.AUTO_MISSION
         if act == 1:
-            self.commander.request_mode(Px4Mode.AUTO_LOITER, "Failsafe: motor failure, holding")
+            c.request_mode(Px4Mode.AUTO_LOITER, "Failsafe: motor failure, holding")
         elif act == 2:
-            self.commander.request_mode(Px4Mode.AUTO_LAND, "Failsafe: motor failure, landing")
+            c.request_mode(Px4Mode.AUTO_LAND, "Failsafe: motor failure, landing")
+        elif act == 3:
+            c.request_mode(Px4Mode.AUTO_RTL, "Failsafe: motor failure, returning to launch")
+        elif in_mission and complete:
+            # COM_ACT_FAIL_ACT 0 warns only; a spinning vehicle (yaw given up) does not fly the
+            # mission on: it holds, and only a command from the GCS resumes the mission
+            c.request_mode(
+                Px4Mode.AUTO_LOITER,
+                f"Mission paused: motor {rotor + 1} lost, holding (resume only on command)",
+            )
+        elif in_mission:
+            self.say(Severity.WARNING, f"Mission continues with motor {rotor + 1} at {lam:.2f}")
+        if in_mission and c.mode != Px4Mode.AUTO_MISSION:
+            self.say(Severity.CRITICAL, f"Mission paused at item {c.nav.current_seq}: motor failure")
 
     def _spin_config(self) -> SpinConfig:
         p = self.params
@@ -1072,6 +1109,7 @@ class Autopilot:
         lat, lon, alt = ned_to_geodetic(pos[0], pos[1], pos[2], h[0], h[1], h[2])
         present, enabled, health = self.sensor_bits()
         c = self.commander
+        ms_ = c.nav.status()
         return VehicleSnapshot(
             time_us=self.time_us,
             armed=c.armed,
@@ -1101,7 +1139,20 @@ class Autopilot:
             torque_sp_n_m=self.wrench.torque_n_m,
             extra=dict(self.extra),
             estimator=self.estimator_report(),
+            mission_seq=ms_.seq,
+            mission_total=ms_.total,
+            mission_state=int(ms_.state),
         )
+
+    def drain_mission_events(self) -> tuple[list[int], bool]:
+        """The mission items reached since the last call (MISSION_ITEM_REACHED each) and
+        whether the current item changed (MISSION_CURRENT to send at once)."""
+        nav = self.commander.nav
+        reached = list(nav.reached)
+        nav.reached.clear()
+        changed = nav.current_changed
+        nav.current_changed = False
+        return reached, changed
 
 
 __all__ = ["Autopilot", "SimRequest", "LandedState", "Px4Mode"]

@@ -11,8 +11,10 @@ Handled here (PX4 behaviour): HEARTBEAT and telemetry streams (see :mod:`autopil
 COMMAND_LONG / COMMAND_INT (target check, COMMAND_ACK always, duplicate suppression of
 retries, SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL / REQUEST_MESSAGE / REQUEST_AUTOPILOT_CAPABILITIES
 here, every other command via the :class:`CommandHandler`), PARAM protocol v1 with PX4 bytewise
-INT32 encoding, the (empty) mission protocol, TIMESYNC, multi-chunk STATUSTEXT and GCS
-heartbeat-loss detection. Messages the link does not handle go to ``forward`` if given.
+INT32 encoding, TIMESYNC, multi-chunk STATUSTEXT and GCS
+heartbeat-loss detection. The mission protocol is :mod:`autopilot.mavlink_mission`'s (one
+service per link, the mission itself shared: ``mission``). Messages the link does not handle go
+to ``forward`` if given.
 
 Bounded clients (PX4 keeps a fixed set of MAVLink instances, each with one partner; here one
 instance serves a bounded set). At most ``MAV_CLIENTS_MAX`` destinations per link, the
@@ -69,6 +71,7 @@ from autopilot.interfaces import (
     VehicleCommand,
     VehicleSnapshot,
 )
+from autopilot.mavlink_mission import MissionService, MissionStore, Outgoing, SimpleMissionStore
 from autopilot.params import ParamStore, ParamType, decode_param_value, encode_param_value
 from autopilot.signing import (
     MSG_ID_SETUP_SIGNING,
@@ -103,6 +106,19 @@ LINK_COMMANDS = frozenset(
     }
 )
 MAV_TYPE_GCS = 6
+_MISSION_MSGS = frozenset(
+    {
+        M.MAVLINK_MSG_ID_MISSION_COUNT,
+        M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+        M.MAVLINK_MSG_ID_MISSION_ITEM,
+        M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+        M.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+        M.MAVLINK_MSG_ID_MISSION_REQUEST,
+        M.MAVLINK_MSG_ID_MISSION_ACK,
+        M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL,
+        M.MAVLINK_MSG_ID_MISSION_SET_CURRENT,
+    }
+)
 
 # MAV_FRAME values whose COMMAND_INT x/y are degE7 (global) or metres * 1e4 (local)
 _GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
@@ -241,6 +257,7 @@ class GcsLink:
         untrusted_burst: int = 256,
         signing: SigningState | None = None,
         link_id: int = 0,
+        mission: MissionStore | None = None,
     ) -> None:
         self.params = params
         self.handler = handler
@@ -307,6 +324,7 @@ class GcsLink:
         self._gcs_hb_sim_us: int = 0
         self._lost = False
         self._param_origin: Address | None = None
+        self.mission = MissionService(mission if mission is not None else SimpleMissionStore())
         params.add_listener(self._on_param_changed)
 
     # ------------------------------------------------------------------ public API
@@ -339,6 +357,11 @@ class GcsLink:
     def set_load(self, load_permille: int) -> None:
         """SYS_STATUS.load from now on (per mille of the frame budget, measured at the edge)."""
         self._ctx.load_permille = int(load_permille)
+
+    def broadcast(self, m: MAVLink_message) -> None:
+        """Send one message to every peer (e.g. MISSION_ITEM_REACHED, MISSION_CURRENT)."""
+        for i, peer in enumerate(list(self._peers.values())):
+            self._send(m, peer, tap=i == 0)
 
     def send_named_float(self, name: str, value: float, time_us: int) -> None:
         """Send one NAMED_VALUE_FLOAT to every peer (e.g. FRAME_MAX once a second)."""
@@ -378,6 +401,7 @@ class GcsLink:
         else:
             counts["rx_poll_limited"] += 1  # datagram limit reached; the rest waits
         self._pump_params()
+        self._send_mission(self.mission.tick(wall_time_s))
         self._expire(wall_time_s)
 
     def _refill_untrusted(self, wall_s: float) -> None:
@@ -648,24 +672,10 @@ class GcsLink:
         elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
             if self._target_ok(m):
                 self._on_param_set(m, peer)
-        elif mid == M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST:
+        elif mid in _MISSION_MSGS:
             if self._target_ok(m):
-                self._send(
-                    M.MAVLink_mission_count_message(
-                        m.get_srcSystem(), m.get_srcComponent(), 0, int(getattr(m, "mission_type", 0))
-                    ),
-                    peer,
-                )
-        elif mid == M.MAVLINK_MSG_ID_MISSION_COUNT:
-            if self._target_ok(m):
-                result = M.MAV_MISSION_ACCEPTED if int(m.count) == 0 else M.MAV_MISSION_UNSUPPORTED
-                self._mission_ack(m, peer, result)
-        elif mid == M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL:
-            if self._target_ok(m):
-                self._mission_ack(m, peer, M.MAV_MISSION_ACCEPTED)
-        elif mid in (M.MAVLINK_MSG_ID_MISSION_REQUEST_INT, M.MAVLINK_MSG_ID_MISSION_REQUEST):
-            if self._target_ok(m):
-                self._mission_ack(m, peer, M.MAV_MISSION_INVALID_SEQUENCE)
+                partner = (peer.addr, m.get_srcSystem(), m.get_srcComponent())
+                self._send_mission(self.mission.handle(m, partner, self._wall_s))
         elif mid == MSG_ID_SETUP_SIGNING:
             if self._target_ok(m):
                 self._on_setup_signing(m, peer)
@@ -697,13 +707,17 @@ class GcsLink:
         log.warning("%s link: message signing %s (SETUP_SIGNING from %s:%d)", self.name, state, *peer.addr)
         self._send_text_to(peer, Severity.NOTICE, f"message signing {state}")
 
-    def _mission_ack(self, m: MAVLink_message, peer: _Peer, result: int) -> None:
-        self._send(
-            M.MAVLink_mission_ack_message(
-                m.get_srcSystem(), m.get_srcComponent(), result, int(getattr(m, "mission_type", 0))
-            ),
-            peer,
-        )
+    def _send_mission(self, out: list[Outgoing]) -> None:
+        """Send what the mission service answered, each to its partner's address."""
+        for o in out:
+            addr = o.partner[0]
+            peer = self._peers.get(addr) if isinstance(addr, tuple) else None
+            if peer is None:
+                continue  # the partner left the table
+            if o.msg is not None:
+                self._send(o.msg, peer)
+            elif o.text:
+                self._send_text_to(peer, o.severity, o.text)
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, m: MAVLink_message, peer: _Peer, is_int: bool) -> None:

@@ -172,3 +172,6 @@ class VehicleSnapshot:
     torque_sp_n_m: Vec3 = (0.0, 0.0, 0.0)
     extra: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT telemetry
     estimator: EstimatorReport | None = None  # ESTIMATOR_STATUS
+    mission_seq: int = 0  # MISSION_CURRENT: the current item
+    mission_total: int = 0  # items in the mission (0: none)
+    mission_state: int = 1  # MISSION_STATE (1 NO_MISSION, 2 NOT_STARTED, 3 ACTIVE, 4 PAUSED, 5 COMPLETE)

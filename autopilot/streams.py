@@ -39,14 +39,26 @@ CAP_PARAM_ENCODE_BYTEWISE = 0x10
 CAP_SET_ATTITUDE_TARGET = 0x80
 CAP_SET_POSITION_TARGET_LOCAL_NED = 0x100
 CAP_MAVLINK2 = 0x2000
-CAPABILITIES = (
-    CAP_MAVLINK2
-    | CAP_MISSION_INT
-    | CAP_COMMAND_INT
-    | CAP_PARAM_ENCODE_BYTEWISE
-    | CAP_SET_ATTITUDE_TARGET
-    | CAP_SET_POSITION_TARGET_LOCAL_NED
-)
+# What the link itself implements; each microservice declares its own bits next to its code
+# (:func:`declare_capability`, e.g. ``autopilot.mavlink_mission``), so that AUTOPILOT_VERSION
+# claims exactly what is there.
+BASE_CAPABILITIES = CAP_MAVLINK2 | CAP_COMMAND_INT | CAP_PARAM_ENCODE_BYTEWISE
+_SERVICE_CAPABILITIES: dict[str, int] = {}
+
+
+def declare_capability(service: str, bits: int) -> None:
+    """A microservice module declares the MAV_PROTOCOL_CAPABILITY bits it implements."""
+    _SERVICE_CAPABILITIES[service] = int(bits)
+
+
+def capabilities() -> int:
+    """AUTOPILOT_VERSION.capabilities: the link's bits and those of every declared service."""
+    caps = BASE_CAPABILITIES
+    for bits in _SERVICE_CAPABILITIES.values():
+        caps |= bits
+    return caps
+
+
 # PX4 version encoding: major << 24 | minor << 16 | patch << 8 | type (0xFF = release)
 FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 0xFF
 VEHICLE_UID = 0x4654_4353_0000_0001  # "FTCS" + 1
@@ -405,7 +417,7 @@ def altitude(snap: VehicleSnapshot) -> MavMessage:
 
 def autopilot_version(sysid: int = 1) -> MavMessage:
     return mavlink2.MAVLink_autopilot_version_message(
-        CAPABILITIES,
+        capabilities(),
         FLIGHT_SW_VERSION,
         0,
         0,
@@ -515,6 +527,16 @@ def _version(snap: VehicleSnapshot, ctx: StreamContext) -> list[MavMessage]:
     return [autopilot_version()]
 
 
+def _mission_current(snap: VehicleSnapshot, ctx: StreamContext) -> list[MavMessage]:
+    """MISSION_CURRENT (1 Hz, and at once when the current item changes): seq, total items,
+    MISSION_STATE, mission_mode 1 in AUTO.MISSION."""
+    return [
+        mavlink2.MAVLink_mission_current_message(
+            snap.mission_seq, snap.mission_total, snap.mission_state, int(snap.mode == Px4Mode.AUTO_MISSION)
+        )
+    ]
+
+
 @dataclass(frozen=True)
 class StreamDef:
     """A telemetry stream: message id, default interval in *simulated* µs (0 = off by
@@ -551,6 +573,7 @@ STREAMS: dict[int, StreamDef] = {
         StreamDef(M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, _hz(10), _one(servo_output_raw)),
         StreamDef(M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, _hz(5), _named),
         StreamDef(M.MAVLINK_MSG_ID_ALTITUDE, _hz(1), _one(altitude)),
+        StreamDef(M.MAVLINK_MSG_ID_MISSION_CURRENT, _hz(1), _mission_current),
         StreamDef(M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 0, _truth),
         StreamDef(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, _version),
     )

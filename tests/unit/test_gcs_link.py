@@ -33,7 +33,7 @@ from autopilot.interfaces import (
     VehicleSnapshot,
 )
 from autopilot.params import ParamStore, ParamType, decode_param_value, encode_param_value
-from autopilot.streams import CAPABILITIES
+from autopilot.streams import capabilities
 from ftc_common.messages import GroundTruth
 from ftc_common.px4 import Px4Mode
 
@@ -415,9 +415,10 @@ def test_request_message_autopilot_version_has_capability_bits(rig: Rig) -> None
     av = of_type(got, "AUTOPILOT_VERSION")
     assert len(av) == 1
     caps = av[0].capabilities
-    for bit in (0x2000, 0x4, 0x8, 0x10):
-        assert caps & bit
-    assert caps == CAPABILITIES
+    # exactly what is implemented: MAVLink 2, COMMAND_INT, bytewise parameters (the link) and
+    # MISSION_INT (autopilot.mavlink_mission); no offboard set point bits (0x80, 0x100) here
+    assert caps == 0x2000 | 0x8 | 0x10 | 0x4
+    assert caps == capabilities()
     assert av[0].flight_sw_version != 0 and av[0].uid != 0
     got520 = rig.exchange(c, cmd_long(520, 1))
     assert of_type(got520, "AUTOPILOT_VERSION") and of_type(got520, "COMMAND_ACK")[0].command == 520
@@ -611,15 +612,33 @@ def test_handler_exception_is_acked_failed_not_crashing(rig: Rig) -> None:
 # ---------------------------------------------------------------- missions, statustext, link loss
 
 
-def test_mission_protocol_is_empty(rig: Rig) -> None:
+def test_mission_upload_and_download_over_the_link(rig: Rig) -> None:
     c = rig.client()
     for mtype in (0, 1, 2):
         cnt = of_type(rig.exchange(c, M.MAVLink_mission_request_list_message(1, 1, mtype)), "MISSION_COUNT")
         assert len(cnt) == 1 and cnt[0].count == 0 and cnt[0].mission_type == mtype and cnt[0].target_system == 255
-    up = of_type(rig.exchange(c, M.MAVLink_mission_count_message(1, 1, 3, 0)), "MISSION_ACK")
-    assert up[0].type == M.MAV_MISSION_UNSUPPORTED
+    fence = of_type(rig.exchange(c, M.MAVLink_mission_count_message(1, 1, 3, 1)), "MISSION_ACK")
+    assert fence[0].type == M.MAV_MISSION_UNSUPPORTED and fence[0].mission_type == 1
+    req = of_type(rig.exchange(c, M.MAVLink_mission_count_message(1, 1, 2, 0)), "MISSION_REQUEST_INT")
+    assert req[0].seq == 0 and req[0].target_system == 255
+    items = [
+        M.MAVLink_mission_item_int_message(1, 1, i, 6, 16, int(i == 0), 1, 0.0, 1.0, 0.0, math.nan,
+                                           473977420 + 100 * i, 85455940, 5.0, 0)
+        for i in range(2)
+    ]  # fmt: skip
+    assert of_type(rig.exchange(c, items[0]), "MISSION_REQUEST_INT")[0].seq == 1
+    ack = of_type(rig.exchange(c, items[1]), "MISSION_ACK")
+    assert ack[0].type == M.MAV_MISSION_ACCEPTED
+    cnt = of_type(rig.exchange(c, M.MAVLink_mission_request_list_message(1, 1, 0)), "MISSION_COUNT")
+    assert cnt[0].count == 2
+    first = of_type(rig.exchange(c, M.MAVLink_mission_request_int_message(1, 1, 0, 0)), "MISSION_ITEM_INT")
+    assert first[0].seq == 0 and first[0].current == 1
+    back = of_type(rig.exchange(c, M.MAVLink_mission_request_int_message(1, 1, 1, 0)), "MISSION_ITEM_INT")
+    assert back[0].seq == 1 and back[0].x == 473977520 and back[0].y == 85455940 and back[0].z == 5.0
+    rig.exchange(c, M.MAVLink_mission_ack_message(1, 1, 0, 0))
     clr = of_type(rig.exchange(c, M.MAVLink_mission_clear_all_message(1, 1, 0)), "MISSION_ACK")
     assert clr[0].type == M.MAV_MISSION_ACCEPTED
+    assert rig.link.mission.store.items == ()
 
 
 def test_long_statustext_is_split_into_chunks(rig: Rig) -> None:
