@@ -257,7 +257,10 @@ def load_mission(path: Path) -> MissionLoad:
     except (OSError, UnicodeDecodeError) as e:
         return MissionLoad(False, error=f"mission file {path} refused: cannot read: {e}")
     try:
-        data = json.loads(text)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"invalid JSON: {e}") from e
         if not isinstance(data, dict):
             raise ValueError("not a JSON object")
         if data.get("version") != MISSION_FILE_VERSION:
@@ -269,7 +272,7 @@ def load_mission(path: Path) -> MissionLoad:
         current = data.get("current", 0)
         if isinstance(current, bool) or not isinstance(current, int) or not 0 <= current <= max(0, len(items) - 1):
             raise ValueError(f"current {current!r} is not an item of the mission")
-    except ValueError as e:  # json.JSONDecodeError is a ValueError
+    except ValueError as e:
         return MissionLoad(False, error=f"mission file {path} refused: {e}")
     res, why = check_mission(items)
     if res != ACCEPTED:

@@ -46,7 +46,8 @@ if TYPE_CHECKING:
 
 Vec3 = tuple[float, float, float]
 MAX_HOME_DIST_M = 1000.0  # a mission item farther from home is refused at the start
-LEAD_MIN_M = 2.0  # the line's set point runs at most this far (or 1 s of speed) ahead of the vehicle
+BRAKE_M_S2 = 1.0  # deceleration planned towards the end of a leg [m/s^2]
+END_M = 0.2  # the last part of a leg is flown on the position loop alone [m]
 YAW_TOWARDS_MIN_M = 2.0  # shorter legs keep the heading (NaN yaw)
 
 
@@ -108,17 +109,21 @@ class _Line:
         )
 
     def setpoint(self, pos: Vec3, speed_m_s: float, dt: float) -> tuple[Vec3, Vec3]:
-        """Advance the set point by ``speed x dt`` (not farther than the lead ahead of the
-        vehicle's projection on the leg); returns (position, feed-forward velocity)."""
+        """The set point on the leg at the vehicle's projection (never going back) with a
+        feed-forward velocity along the leg: the speed, less near the end so that the vehicle
+        brakes at :data:`BRAKE_M_S2` to the target; within :data:`END_M` of the end the target
+        itself. Returns (position [m], feed-forward velocity [m/s]), NED; ``dt`` unused."""
         u = self.unit()
         n = self.length_m
         proj = sum((pos[i] - self.start[i]) * u[i] for i in range(3))
-        lead = max(LEAD_MIN_M, speed_m_s)
-        self.s_m = min(n, self.s_m + speed_m_s * dt, max(proj, 0.0) + lead)
-        p = (self.start[0] + u[0] * self.s_m, self.start[1] + u[1] * self.s_m, self.start[2] + u[2] * self.s_m)
-        if self.s_m >= n:
+        self.s_m = max(self.s_m, min(n, max(0.0, proj)))
+        remaining = n - self.s_m
+        if remaining <= END_M:
+            self.s_m = n
             return self.target, (0.0, 0.0, 0.0)
-        return p, (u[0] * speed_m_s, u[1] * speed_m_s, u[2] * speed_m_s)
+        v = min(speed_m_s, math.sqrt(2.0 * BRAKE_M_S2 * remaining))
+        p = (self.start[0] + u[0] * self.s_m, self.start[1] + u[1] * self.s_m, self.start[2] + u[2] * self.s_m)
+        return p, (u[0] * v, u[1] * v, u[2] * v)
 
     @property
     def done(self) -> bool:
