@@ -836,6 +836,7 @@ class Autopilot:
         sev = Severity.EMERGENCY if complete else Severity.CRITICAL
         kind = "complete loss" if complete else "partial loss"
         self.say(sev, f"Motor {rotor + 1} failure detected: {kind}, effectiveness {lam:.2f}")
+        in_mission = self.commander.mode == Px4Mode.AUTO_MISSION
         self.extra["FD_DET_T"] = fs.time_us * 1e-6
         if complete:
             self.emergency = True
@@ -849,24 +850,23 @@ class Autopilot:
             self.say(Severity.CRITICAL, f"FTC: reallocating around motor {rotor + 1} (lambda {lam:.2f})")
         act = int(self.params.get("COM_ACT_FAIL_ACT"))
         c = self.commander
-        in_mission = c.mode == Px4Mode.AUTO_MISSION
         if act == 1:
             c.request_mode(Px4Mode.AUTO_LOITER, "Failsafe: motor failure, holding")
         elif act == 2:
             c.request_mode(Px4Mode.AUTO_LAND, "Failsafe: motor failure, landing")
         elif act == 3:
             c.request_mode(Px4Mode.AUTO_RTL, "Failsafe: motor failure, returning to launch")
-        elif in_mission and complete:
-            # COM_ACT_FAIL_ACT 0 warns only; a spinning vehicle (yaw given up) does not fly the
-            # mission on: it holds, and only a command from the GCS resumes the mission
-            c.request_mode(
-                Px4Mode.AUTO_LOITER,
-                f"Mission paused: motor {rotor + 1} lost, holding (resume only on command)",
-            )
-        elif in_mission:
+        elif in_mission and self.spin is None:
             self.say(Severity.WARNING, f"Mission continues with motor {rotor + 1} at {lam:.2f}")
         if in_mission and c.mode != Px4Mode.AUTO_MISSION:
             self.say(Severity.CRITICAL, f"Mission paused at item {c.nav.current_seq}: motor failure")
+
+    def _pause_mission_for_spin(self, names: str) -> None:
+        """COM_ACT_FAIL_ACT 0 warns only; but a spinning vehicle (yaw given up) does not fly a
+        mission on: it holds, and only a command from the GCS resumes the mission."""
+        c = self.commander
+        if c.mode == Px4Mode.AUTO_MISSION and int(self.params.get("COM_ACT_FAIL_ACT")) == 0:
+            c.request_mode(Px4Mode.AUTO_LOITER, f"Mission paused: motor {names} lost, holding (resume only on command)")
 
     def _spin_config(self) -> SpinConfig:
         p = self.params
@@ -1010,6 +1010,7 @@ class Autopilot:
             self.spin = PiSpinController(self.model, failed, PiSpinConfig())
             self.controller = "pi_spin"
             self.say(Severity.CRITICAL, f"FTC: motor {names} lost, PI with yaw sacrificed (report 4.2)")
+            self._pause_mission_for_spin(names)
             return
         cfg = self._spin_config()
         ready = self._spin_ready.pop(failed, None)
@@ -1031,6 +1032,7 @@ class Autopilot:
                 Severity.EMERGENCY,
                 f"FTC: spin {eq.spin_rate_rad_s:.1f} rad/s exceeds 85% of the gyro range {gyro_lim:.1f} rad/s",
             )
+        self._pause_mission_for_spin(names)
         if eq.feasible:
             self.controller = "mpc_spin"
             self.say(
