@@ -132,3 +132,53 @@ def test_mavproxy_connects_reads_param_changes_mode_arms_and_sees_telemetry(tmp_
             mp.expect(r"^ARMED|AP: Armed")
         finally:
             mp.close()
+
+
+def _wpl_line(seq: int, frame: int, cmd: int, n: float, e: float, alt: float, p1: float = 0.0) -> str:
+    from ftc_common.geo import HOME_ALT_MSL_M, HOME_LAT_DEG, HOME_LON_DEG, ned_to_geodetic
+
+    lat, lon, _ = ned_to_geodetic(n, e, 0.0, HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_MSL_M)
+    return f"{seq}\t{int(seq == 0)}\t{frame}\t{cmd}\t{p1}\t0\t0\t0\t{lat:.7f}\t{lon:.7f}\t{alt}\t1"
+
+
+def test_mavproxy_wp_load_of_a_qgc_wpl_file_then_auto_mission_flies_it(tmp_path: Path) -> None:
+    """MAVProxy's ``wp load`` (QGC WPL 110) uploads with the mission protocol; the vehicle stores
+    exactly the file's items; ``wp list`` downloads them; AUTO.MISSION flies them to the landing.
+    The mode change goes through MAVProxy's ``long DO_SET_MODE 1 4 4``: MAVProxy 1.8.75 knows no
+    PX4 mode ``AUTO`` (pymavlink's px4_map names it MISSION) and ``mode MISSION`` passes pymavlink's
+    mode tuple to COMMAND_LONG and fails (see the test above)."""
+    wpl = tmp_path / "square.waypoints"
+    lines = [
+        "QGC WPL 110",
+        _wpl_line(0, 3, 22, 0.0, 0.0, 3.0),  # NAV_TAKEOFF to 3 m above home
+        _wpl_line(1, 3, 16, 4.0, 0.0, 3.0),  # NAV_WAYPOINT 4 m north
+        _wpl_line(2, 3, 21, 4.0, 0.0, 0.0),  # NAV_LAND there
+    ]
+    wpl.write_text("\n".join(lines) + "\n")
+    with sitl_pair(tmp_path, speed=1.0, truth_rate_hz=None) as pair:
+        pair.gcs.close()  # hand the GCS port to MAVProxy
+        mp = MavProxy(f"udpin:127.0.0.1:{pair.gcs_port}", tmp_path / "mavproxy")
+        try:
+            mp.send("module load wp")
+            mp.expect(r"Detected vehicle 1:1")
+            mp.send(f"wp load {wpl}")
+            mp.expect(r"Sent all 3 waypoints", timeout_s=20.0)
+            assert pair.params_path is not None
+            mission_file = pair.params_path.parent / "ftc_mission.json"  # saved by the vehicle on its ACK
+            end = time.monotonic() + 15.0
+            while time.monotonic() < end and not mission_file.exists():
+                time.sleep(0.1)
+            saved = json.loads(mission_file.read_text())["items"]
+            assert [(i["seq"], i["frame"], i["command"]) for i in saved] == [(0, 3, 22), (1, 3, 16), (2, 3, 21)]
+            assert saved[1]["z"] == 3.0 and abs(saved[1]["x"] - saved[0]["x"]) > 300  # 4 m north: 360 degE7
+            mp.send("wp list")
+            mp.expect(r"Requesting 3 waypoints", timeout_s=10.0)
+            mp.expect(r"Saved 3 waypoints|^1\s+0\s+3\s+16", timeout_s=10.0)
+            mp.expect(r"COMPONENT_ARM_DISARM: ACCEPTED", resend="arm throttle", every_s=3.0, new_only=True,
+                      timeout_s=60.0)  # fmt: skip
+            mp.expect(r"DO_SET_MODE: ACCEPTED", resend="long DO_SET_MODE 1 4 4", every_s=3.0, new_only=True)
+            mp.expect(r"^MISSION>|Mode MISSION|MISSION> ", resend="status HEARTBEAT", every_s=3.0)
+            mp.expect(r"Mission finished", timeout_s=90.0)
+            mp.expect(r"Disarmed", timeout_s=30.0)
+        finally:
+            mp.close()
