@@ -443,8 +443,7 @@ class Navigator:
                 cmdr.yaw_sp = math.atan2(-py, -px) if math.hypot(px, py) > YAW_TOWARDS_MIN_M else cmdr.yaw_sp
         if r.phase == RtlPhase.RETURN:
             assert r.line is not None
-            speed = self.speed_m_s if self.speed_m_s is not None else s.cruise_m_s
-            sp_pos, ff = r.line.setpoint(state.pos_ned_m, speed, dt)
+            sp_pos, ff = r.line.setpoint(state.pos_ned_m, s.cruise_m_s, dt)  # PX4: RTL at MPC_XY_CRUISE
             cmdr.hold_sp = sp_pos
             if r.line.done and math.hypot(px, py) < s.acc_rad_m:
                 r.phase = RtlPhase.DESCEND
