@@ -15,8 +15,9 @@ acceptance radius (param 2, else NAV_ACC_RAD) and NAV_MC_ALT_RAD vertically, the
 at most MIS_YAW_TMT s, -1 = without limit), then the hold time (param 1 [s]); NAV_LOITER_TIME
 holds param 1 s; NAV_LAND flies to its point (0/0: here) and lands; NAV_RETURN_TO_LAUNCH hands
 over to AUTO.RTL; DO_CHANGE_SPEED sets the speed (param 2 [m/s], -1 no change, -2 back to
-MPC_XY_CRUISE); DO_JUMP jumps to param 1, param 2 times. An item with autocontinue 0 holds once
-reached until the current item is set again. After the last item the vehicle holds there
+MPC_XY_CRUISE); DO_JUMP jumps to param 1, param 2 times. An item with autocontinue 0 pauses the
+mission once reached (MISSION_STATE PAUSED, still in AUTO.MISSION, holding); MAV_CMD_MISSION_START
+goes on with the next item. After the last item the vehicle holds there
 (MISSION_STATE COMPLETE; a mission ending with NAV_LAND ends on the ground, disarmed after
 COM_DISARM_LAND). Each item reached is announced once (:attr:`Navigator.reached`, sent as
 MISSION_ITEM_REACHED).
@@ -345,7 +346,7 @@ class Navigator:
 
         t = state.time_us
         pos = state.pos_ned_m
-        cmdr.landed_state = LandedState.IN_AIR if cmdr.landed_state != LandedState.LANDING else cmdr.landed_state
+        cmdr.landed_state = LandedState.IN_AIR  # a NAV_LAND's landing step sets LANDING again
         self._run_do_items(t)
         if self.state != MissionState.ACTIVE or self.current >= len(self.stored):
             # finished, paused or nothing to fly: hold where the mission left the vehicle
@@ -411,13 +412,11 @@ class Navigator:
         hold = it.param1 if it.command in (ms.NAV_WAYPOINT, ms.NAV_LOITER_TIME) else 0.0
         if (t - self._reached_at_us) * 1e-6 < hold:
             return out
-        if not it.autocontinue:
-            if self.state == MissionState.ACTIVE and self._active_seq >= 0:
-                self.reached.append(it.seq)
-                self._say(Severity.INFO, f"Mission item {it.seq} reached: holding (autocontinue off)")
-                self.state = MissionState.PAUSED
-            return out
         self._advance(t)
+        if not it.autocontinue and self.state == MissionState.ACTIVE:
+            # PX4: the mission stops here; MISSION_START / a mode change resumes with the next item
+            self._say(Severity.INFO, f"Mission item {it.seq} reached: holding (autocontinue off)")
+            self.state = MissionState.PAUSED
         return out
 
     # ------------------------------------------------------------------ RTL

@@ -118,3 +118,23 @@ def test_partial_loss_mid_mission_the_mission_goes_on() -> None:
     last = pair.log.pos_true[-1]
     assert math.hypot(last[0] - 4.0, last[1] - 4.0) < 1.0 and abs(last[2]) < 0.1
     assert any("Mission continues" in t.text for t in pair.log.texts)
+
+
+def test_autocontinue_off_pauses_after_the_item_and_mission_start_goes_on() -> None:
+    pair = InProcessPair(seed=4, prepare=False, log=False)
+    nav = pair.ap.commander.nav
+    takeoff = nav_item(0, ms.NAV_TAKEOFF, alt=2.5)
+    takeoff = MissionItem(**{**takeoff.__dict__, "autocontinue": 0})
+    nav.replace_mission((takeoff, nav_item(1, ms.NAV_WAYPOINT, 3.0, 0.0, alt=2.5)), 0)
+    assert pair.run_until(lambda: pair.ap.prearm().ok, 20.0)
+    assert pair.command(400, 1.0, 0.0).result == AckResult.ACCEPTED
+    assert pair.command(300, 0.0, 0.0).result == AckResult.ACCEPTED
+    reached: list[int] = []
+    while nav.state != MissionState.PAUSED and pair.t_s < 20.0:
+        fly(pair, pair.t_s + 0.1, reached)
+    assert nav.state == MissionState.PAUSED and reached == [0] and nav.current == 1
+    fly(pair, pair.t_s + 3.0, reached)
+    assert reached == [0] and pair.ap.commander.mode == Px4Mode.AUTO_MISSION  # holds, does not go on
+    assert pair.command(300, NAN, NAN).result == AckResult.ACCEPTED
+    fly(pair, pair.t_s + 8.0, reached)
+    assert reached == [0, 1] and nav.state == MissionState.COMPLETE
