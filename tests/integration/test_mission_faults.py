@@ -1,7 +1,8 @@
 """Issue 16 items 2 and 6 on the real pair (clocked, pymavlink as the GCS): a mission uploaded
 with the mission protocol, a complete rotor loss mid-mission (the fault-tolerant controller takes
-over, the mission pauses into hold, the GCS is told, nothing resumes it), and RTL after a
-data-link loss (NAV_DLL_ACT 2: climb to RTL_RETURN_ALT, home, land)."""
+over, the mission pauses into hold, the GCS is told, nothing resumes it), a partial loss
+mid-mission (the mission goes on to its landing), and RTL after a data-link loss (NAV_DLL_ACT 2:
+climb to RTL_RETURN_ALT, home, land)."""
 
 from __future__ import annotations
 
@@ -69,6 +70,34 @@ def test_complete_loss_mid_mission_pauses_into_hold_and_never_resumes_silently(t
         cur = gcs.last["MISSION_CURRENT"]
         assert cur.seq == 1 and cur.mission_state == 4  # MISSION_STATE_PAUSED
         assert gcs.last["HIL_STATE_QUATERNION"].alt > (HOME_ALT_MSL_M + 2.0) * 1000  # flying, spinning
+        gcs.release_clock()
+
+
+def test_partial_loss_mid_mission_the_mission_goes_on_to_the_landing(tmp_path: Path) -> None:
+    with sitl_pair(tmp_path, seed=7, clocked=True) as pair:
+        gcs = pair.gcs
+        assert gcs.set_param("SYS_FAILURE_EN", 1, int32=True) == 1
+        mission = [
+            (22, 0.0, 0.0, 3.0, 0.0),
+            (16, 5.0, 0.0, 3.0, 0.0),
+            (16, 5.0, 5.0, 3.0, 0.0),
+            (21, 5.0, 5.0, 0.0, 0.0),
+        ]
+        assert upload(gcs, mission) == 0
+        gcs.wait(gcs.prearm_ok, 60.0, "pre-arm checks")
+        assert gcs.command(400, 1.0) == 0
+        assert gcs.command(176, 1.0, 4.0, 4.0) == 0  # DO_SET_MODE AUTO.MISSION
+        gcs.wait(lambda: gcs.last.get("MISSION_CURRENT") is not None and gcs.last["MISSION_CURRENT"].seq == 1,
+                 60.0, "flying to waypoint 1")  # fmt: skip
+        gcs.wait_sim(0.5)
+        assert gcs.command(420, 101, 4, 2, 0, 0.6) == 0  # rotor 2 at lambda 0.6
+        gcs.wait(lambda: not gcs.armed(), 90.0, "mission flown to the landing and disarmed")
+        texts = " | ".join(t for _, _, t in gcs.texts)
+        assert "Motor 2 failure detected: partial loss" in texts and "Mission continues" in texts
+        assert "Mission finished" in texts and "Mission paused" not in texts
+        assert gcs.last["MISSION_CURRENT"].mission_state == 5  # MISSION_STATE_COMPLETE
+        last = gcs.truth.pos[-1]
+        assert math.hypot(last[0] - 5.0, last[1] - 5.0) < 1.0 and abs(last[2]) < 0.15
         gcs.release_clock()
 
 

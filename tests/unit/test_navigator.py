@@ -1,6 +1,6 @@
 """The navigator flying missions and RTL on the in-process pair (the real cores, no sockets):
-item semantics, pause into hold and resume, DO_JUMP, DO_CHANGE_SPEED, RTL_RETURN_ALT, and a
-partial rotor loss mid-mission (the mission goes on)."""
+item semantics, pause into hold and resume, DO_JUMP, DO_CHANGE_SPEED, autocontinue, RTL_RETURN_ALT
+(the rotor faults in a mission fly on the real pair, tests/integration/test_mission_faults.py)."""
 
 from __future__ import annotations
 
@@ -90,34 +90,6 @@ def test_mission_start_refused_without_a_mission_or_out_of_range() -> None:
     assert pair.command(300, 4.0, 0.0).result == AckResult.DENIED  # no item 4
     assert pair.command(224, 7.0, 0.0).result == AckResult.DENIED  # DO_SET_MISSION_CURRENT out of range
     assert pair.command(224, 0.0, 0.0).result == AckResult.ACCEPTED
-
-
-def test_partial_loss_mid_mission_the_mission_goes_on() -> None:
-    pair = InProcessPair(seed=3, prepare=False, params={"SYS_FAILURE_EN": 1})  # a partial loss: no spin
-    nav = pair.ap.commander.nav
-    items = (
-        nav_item(0, ms.NAV_TAKEOFF, alt=3.0),
-        nav_item(1, ms.NAV_WAYPOINT, 4.0, 0.0),
-        nav_item(2, ms.NAV_WAYPOINT, 4.0, 4.0),
-        nav_item(3, ms.NAV_LAND, 4.0, 4.0, alt=0.0),
-    )
-    nav.replace_mission(items, 0)
-    assert pair.run_until(lambda: pair.ap.prearm().ok, 20.0)
-    assert pair.command(400, 1.0, 0.0).result == AckResult.ACCEPTED
-    assert pair.command(300, 0.0, 0.0).result == AckResult.ACCEPTED
-    reached: list[int] = []
-    while nav.current < 2 and pair.t_s < 30:
-        fly(pair, pair.t_s + 0.1, reached)
-    assert nav.current == 2
-    assert pair.command(420, 101, 4, 2, 0, 0.6).result == AckResult.ACCEPTED  # rotor 2 at lambda 0.6
-    fly(pair, pair.t_s + 40.0, reached)
-    assert pair.ap.controller == "ftc_partial"
-    assert reached == [0, 1, 2, 3] and nav.state == MissionState.COMPLETE
-    assert pair.ap.commander.mode == Px4Mode.AUTO_MISSION  # never left the mission
-    assert pair.log is not None
-    last = pair.log.pos_true[-1]
-    assert math.hypot(last[0] - 4.0, last[1] - 4.0) < 1.0 and abs(last[2]) < 0.1
-    assert any("Mission continues" in t.text for t in pair.log.texts)
 
 
 def test_autocontinue_off_pauses_after_the_item_and_mission_start_goes_on() -> None:
