@@ -12,7 +12,7 @@ from enum import Enum
 
 from autopilot.control_types import FlightState, PositionSetpoint
 from autopilot.interfaces import AckResult, CommandOutcome, LandedState, Severity, VehicleCommand
-from autopilot.navigator import Navigator
+from autopilot.navigator import MISSION_COMMANDS, Navigator
 from ftc_common.geo import geodetic_to_ned
 from ftc_common.px4 import Px4Mode, mode_from_main_sub
 
@@ -22,8 +22,6 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_DO_REPOSITION = 192
-MAV_CMD_DO_SET_MISSION_CURRENT = 224
-MAV_CMD_MISSION_START = 300
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 FORCE_MAGIC = 21196
 
@@ -216,44 +214,17 @@ class Commander:
             self._enter(mode, st)
             return CommandOutcome(AckResult.ACCEPTED)
 
-        if c == MAV_CMD_MISSION_START:
-            return self._mission_start(cmd)
-
-        if c == MAV_CMD_DO_SET_MISSION_CURRENT:
-            seq = p[0]
-            if not math.isfinite(seq) or seq != int(seq) or seq < -1:
-                return CommandOutcome(AckResult.DENIED, "mission current: bad sequence number")
-            if int(p[1]) == 1:  # reset: jump counters and speed back to the uploaded mission's
-                self.nav.replace_mission(self.nav.items, self.nav.current_seq if seq == -1 else int(seq))
-            if seq >= 0 and not self.nav.set_current(int(seq)):
-                return CommandOutcome(AckResult.DENIED, f"mission current: no item {int(seq)}")
-            return CommandOutcome(AckResult.ACCEPTED)
+        if c in MISSION_COMMANDS:
+            return self.nav.handle_command(self, cmd)
 
         if c == MAV_CMD_DO_REPOSITION:
             return self._reposition(cmd)
 
         return CommandOutcome(AckResult.UNSUPPORTED, f"command {c} not supported")
 
-    def _mission_start(self, cmd: VehicleCommand) -> CommandOutcome:
-        """MAV_CMD_MISSION_START: p1 first item (NaN/-1: the current one), p2 last (unused)."""
-        first = cmd.params[0]
-        if not (math.isnan(first) or math.isfinite(first)):
-            return CommandOutcome(AckResult.DENIED, "mission start: bad first item")
-        start_at: int | None = None
-        if math.isfinite(first) and first >= 0:
-            if first != int(first) or first >= len(self.nav.items):
-                return CommandOutcome(AckResult.DENIED, f"mission start: no item {first:g}")
-            start_at = int(first)
-        ok, why = self.nav.can_start()
-        if not ok:
-            return CommandOutcome(AckResult.DENIED, f"mission: {why}")
-        if self.mode == Px4Mode.AUTO_MISSION:
-            self.nav.start(start_at)
-        else:
-            if start_at is not None:
-                self.nav.set_current(start_at)
-            self._enter(Px4Mode.AUTO_MISSION, self._state)
-        return CommandOutcome(AckResult.ACCEPTED)
+    def enter_mode(self, mode: Px4Mode) -> None:
+        """Switch mode (the navigator's MISSION_START), announced like a commanded change."""
+        self._enter(mode, self._state)
 
     def enter_rtl(self, reason: str) -> None:
         """Switch to AUTO.RTL (a mission's RETURN_TO_LAUNCH item, a failsafe), saying why."""

@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 from autopilot import mission as ms
 from autopilot.control_types import FlightState, PositionSetpoint
-from autopilot.interfaces import LandedState, Severity
+from autopilot.interfaces import AckResult, CommandOutcome, LandedState, Severity, VehicleCommand
 from autopilot.mission import MissionItem
 from ftc_common.geo import geodetic_to_ned
 
@@ -46,6 +46,9 @@ if TYPE_CHECKING:
     from autopilot.commander import Commander, CommanderOutput
 
 Vec3 = tuple[float, float, float]
+MAV_CMD_DO_SET_MISSION_CURRENT = 224
+MAV_CMD_MISSION_START = 300
+MISSION_COMMANDS = frozenset({MAV_CMD_DO_SET_MISSION_CURRENT, MAV_CMD_MISSION_START})
 MAX_HOME_DIST_M = 1000.0  # a mission item farther from home is refused at the start
 BRAKE_M_S2 = 1.0  # deceleration planned towards the end of a leg [m/s^2]
 END_M = 0.2  # the last part of a leg is flown on the position loop alone [m]
@@ -285,6 +288,44 @@ class Navigator:
         if self.state == MissionState.ACTIVE:
             self.state = MissionState.PAUSED
         self._active_seq = -1
+
+    # ------------------------------------------------------------------ commands
+    def handle_command(self, cmdr: Commander, cmd: VehicleCommand) -> CommandOutcome:
+        """MAV_CMD_MISSION_START (p1 first item, NaN/-1: the current one; p2 last, unused) and
+        MAV_CMD_DO_SET_MISSION_CURRENT (p1 seq, -1: unchanged; p2 1: reset the jump counters)."""
+        from ftc_common.px4 import Px4Mode
+
+        p = cmd.params
+        if cmd.command == MAV_CMD_DO_SET_MISSION_CURRENT:
+            seq = p[0]
+            if not math.isfinite(seq) or seq != int(seq) or seq < -1:
+                return CommandOutcome(AckResult.DENIED, "mission current: bad sequence number")
+            if seq >= len(self.stored):
+                return CommandOutcome(AckResult.DENIED, f"mission current: no item {int(seq)}")
+            if p[1] == 1.0:  # reset: jump counters and speed as uploaded
+                self._reset_progress()
+                self.current_changed = True
+            if seq >= 0:
+                self.set_current(int(seq))
+            return CommandOutcome(AckResult.ACCEPTED)
+        first = p[0]
+        if not (math.isnan(first) or math.isfinite(first)):
+            return CommandOutcome(AckResult.DENIED, "mission start: bad first item")
+        start_at: int | None = None
+        if math.isfinite(first) and first >= 0:
+            if first != int(first) or first >= len(self.stored):
+                return CommandOutcome(AckResult.DENIED, f"mission start: no item {first:g}")
+            start_at = int(first)
+        ok, why = self.can_start()
+        if not ok:
+            return CommandOutcome(AckResult.DENIED, f"mission: {why}")
+        if cmdr.mode == Px4Mode.AUTO_MISSION:
+            self.start(start_at)
+        else:
+            if start_at is not None:
+                self.set_current(start_at)
+            cmdr.enter_mode(Px4Mode.AUTO_MISSION)
+        return CommandOutcome(AckResult.ACCEPTED)
 
     # ------------------------------------------------------------------ mission flight
     def wants_takeoff(self) -> bool:

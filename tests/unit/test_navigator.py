@@ -90,6 +90,9 @@ def test_mission_start_refused_without_a_mission_or_out_of_range() -> None:
     assert pair.command(300, 4.0, 0.0).result == AckResult.DENIED  # no item 4
     assert pair.command(224, 7.0, 0.0).result == AckResult.DENIED  # DO_SET_MISSION_CURRENT out of range
     assert pair.command(224, 0.0, 0.0).result == AckResult.ACCEPTED
+    assert pair.command(224, 0.0).result == AckResult.ACCEPTED  # p2 NaN (MAVSDK sends NaN for unused)
+    assert pair.command(224, -1.0, 1.0).result == AckResult.ACCEPTED  # reset only
+    assert pair.command(224, NAN).result == AckResult.DENIED
 
 
 def test_autocontinue_off_pauses_after_the_item_and_mission_start_goes_on() -> None:
