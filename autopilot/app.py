@@ -53,6 +53,7 @@ NAV_DLL_HOLD = 1
 NAV_DLL_RTL = 2
 NAV_DLL_LAND = 3
 DEFAULT_MISSION_FILE = "ftc_mission.json"  # next to the parameter file
+REACHED_RESENDS = 10  # MISSION_ITEM_REACHED of the last item reached sent again, once a second (PX4)
 LINK_HOUSEKEEPING_S = 0.02  # wall seconds between polls of links that select() did not flag
 # wall seconds between two reads of the GCS/API links: a flood cannot keep the loop spinning on
 # their sockets (it waits on the simulator alone in between); a poll reads up to 256 datagrams
@@ -234,6 +235,7 @@ class AutopilotProcess:
         self.quiet = args.quiet
         self.budget = FrameBudget(time.perf_counter)
         self._switch_us: int | None = None  # simulated time of the switch to a spin controller
+        self._reached_resend: tuple[int, int, int] | None = None  # (seq, resends left, next time [us])
 
     def _save_params(self, name: str, value: float | int) -> None:
         """ParamStore listener: write the whole parameter file after a change (atomic replace;
@@ -276,12 +278,20 @@ class AutopilotProcess:
             log.warning("cannot save the mission to %s: %s", self.mission_file, e)
             self.core.say(Severity.WARNING, f"Mission not saved: {e}")
 
-    def _mission_events(self) -> None:
-        """MISSION_ITEM_REACHED for each item reached, MISSION_CURRENT at once on a change."""
+    def _mission_events(self, time_us: int) -> None:
+        """MISSION_ITEM_REACHED for each item reached, then the last one again every simulated
+        second, :data:`REACHED_RESENDS` times (PX4, for lossy links); MISSION_CURRENT at once on
+        a change (and at 1 Hz as a stream)."""
         reached, changed = self.core.drain_mission_events()
-        if not reached and not changed:
-            return
         msgs = [mission_item_reached_msg(seq) for seq in reached]
+        if reached:
+            self._reached_resend = (reached[-1], REACHED_RESENDS, time_us + 1_000_000)
+        elif self._reached_resend is not None and time_us >= self._reached_resend[2]:
+            seq, left, _ = self._reached_resend
+            msgs.append(mission_item_reached_msg(seq))
+            self._reached_resend = (seq, left - 1, time_us + 1_000_000) if left > 1 else None
+        if not msgs and not changed:
+            return
         if changed:
             st = self.core.commander.nav.status()
             in_mission = self.core.commander.mode == Px4Mode.AUTO_MISSION
@@ -406,7 +416,7 @@ class AutopilotProcess:
             self._link_loss(wall)
             for st in core.drain_texts():
                 self._broadcast(st)
-            self._mission_events()
+            self._mission_events(frame.imu.time_us)
             snapshot = _LazySnapshot(core)
             for link in self.links:
                 link.service(snapshot, frame.imu.time_us)

@@ -90,8 +90,23 @@ def test_partial_loss_mid_mission_the_mission_goes_on_to_the_landing(tmp_path: P
         gcs.wait(lambda: gcs.last.get("MISSION_CURRENT") is not None and gcs.last["MISSION_CURRENT"].seq == 1,
                  60.0, "flying to waypoint 1")  # fmt: skip
         gcs.wait_sim(0.5)
+        reached: list[int] = []
+        pump = gcs.pump
+
+        def counting_pump(timeout_s: float = 0.1) -> Any:
+            m = pump(timeout_s)
+            if m is not None and m.get_type() == "MISSION_ITEM_REACHED":
+                reached.append(int(m.seq))
+            return m
+
+        gcs.pump = counting_pump  # type: ignore[method-assign]
         assert gcs.command(420, 101, 4, 2, 0, 0.6) == 0  # rotor 2 at lambda 0.6
         gcs.wait(lambda: not gcs.armed(), 90.0, "mission flown to the landing and disarmed")
+        gcs.wait_sim(11.0)
+        # each item once when reached, the last one again once a second, 10 times (PX4)
+        firsts = [r for i, r in enumerate(reached) if i == 0 or reached[i - 1] != r]
+        assert firsts in ([0, 1, 2, 3], [1, 2, 3]), firsts  # 0: the takeoff's resends, before item 1
+        assert reached.count(3) == 11
         texts = " | ".join(t for _, _, t in gcs.texts)
         assert "Motor 2 failure detected: partial loss" in texts and "Mission continues" in texts
         assert "Mission finished" in texts and "Mission paused" not in texts
