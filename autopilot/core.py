@@ -75,6 +75,7 @@ from autopilot.interfaces import (
     VehicleSnapshot,
 )
 from autopilot.manual_control import MANUAL_MODES, ManualControl, StickConfig
+from autopilot.navigator import Navigator, NavSettings
 from autopilot.offboard import OBL_ACTIONS, Offboard, attitude_wrench
 from autopilot.params import ParamStore
 from autopilot.sensor_fdi import (
@@ -158,7 +159,7 @@ class Autopilot:
         self.allocator = Allocator(model)
         self._E = effectiveness_matrix(model)
         self.estimator = self._make_estimator()
-        self.commander = Commander(self._commander_settings())
+        self.commander = Commander(self._commander_settings(), Navigator(self._nav_settings()))
         self.pos_ctrl = PositionController(self._pos_gains(), model)
         self.att_ctrl = AttitudeController(self._att_gains())
         self.rate_ctrl = RateController(self._rate_gains(), model)
@@ -237,6 +238,20 @@ class Autopilot:
             xy_cruise_m_s=float(p.get("MPC_XY_CRUISE")),
             disarm_land_s=float(p.get("COM_DISARM_LAND")),
             disarm_preflight_s=float(p.get("COM_DISARM_PRFLT")),
+        )
+
+    def _nav_settings(self) -> NavSettings:
+        p = self.params
+        return NavSettings(
+            acc_rad_m=float(p.get("NAV_ACC_RAD")),
+            alt_rad_m=float(p.get("NAV_MC_ALT_RAD")),
+            cruise_m_s=float(p.get("MPC_XY_CRUISE")),
+            yaw_err_deg=float(p.get("MIS_YAW_ERR")),
+            yaw_timeout_s=float(p.get("MIS_YAW_TMT")),
+            takeoff_alt_m=float(p.get("MIS_TAKEOFF_ALT")),
+            rtl_return_alt_m=float(p.get("RTL_RETURN_ALT")),
+            rtl_descend_alt_m=float(p.get("RTL_DESCEND_ALT")),
+            rtl_land_delay_s=float(p.get("RTL_LAND_DELAY")),
         )
 
     def _pos_gains(self) -> PositionGains:
@@ -322,6 +337,8 @@ class Autopilot:
                 self.detector = RotorFaultDetector(self.model, cfg)
             return
         group = name.split("_", 1)[0]
+        if group in ("NAV", "MIS", "RTL") or name == "MPC_XY_CRUISE":
+            self.commander.nav.settings = self._nav_settings()
         if name.startswith("MC_"):
             self.att_ctrl.set_gains(self._att_gains())
             self.rate_ctrl.set_gains(self._rate_gains())
@@ -341,6 +358,10 @@ class Autopilot:
         for sev, text in self.commander.texts:
             self.say(sev, text)
         self.commander.texts.clear()
+        nav = self.commander.nav
+        for sev, text in nav.texts:
+            self.say(sev, text)
+        nav.texts.clear()
         out = list(self.texts)
         self.texts.clear()
         return out
@@ -776,6 +797,7 @@ class Autopilot:
                         sum(f[2] for f in self._home_fixes) / n,
                     )
                     self.commander.set_home(*self.home)
+                    self.commander.nav.home = self.home
                     self.say(Severity.INFO, "home set")
             h = self.home
             if h is not None:
@@ -930,6 +952,7 @@ class Autopilot:
         sev = Severity.EMERGENCY if complete else Severity.CRITICAL
         kind = "complete loss" if complete else "partial loss"
         self.say(sev, f"Motor {rotor + 1} failure detected: {kind}, effectiveness {lam:.2f}")
+        in_mission = self.commander.mode == Px4Mode.AUTO_MISSION
         self.extra["FD_DET_T"] = fs.time_us * 1e-6
         if complete:
             self.emergency = True
@@ -942,10 +965,24 @@ class Autopilot:
             self.controller = "ftc_partial"
             self.say(Severity.CRITICAL, f"FTC: reallocating around motor {rotor + 1} (lambda {lam:.2f})")
         act = int(self.params.get("COM_ACT_FAIL_ACT"))
+        c = self.commander
         if act == 1:
-            self.commander.request_mode(Px4Mode.AUTO_LOITER, "Failsafe: motor failure, holding")
+            c.request_mode(Px4Mode.AUTO_LOITER, "Failsafe: motor failure, holding")
         elif act == 2:
-            self.commander.request_mode(Px4Mode.AUTO_LAND, "Failsafe: motor failure, landing")
+            c.request_mode(Px4Mode.AUTO_LAND, "Failsafe: motor failure, landing")
+        elif act == 3:
+            c.request_mode(Px4Mode.AUTO_RTL, "Failsafe: motor failure, returning to launch")
+        elif in_mission and self.spin is None:
+            self.say(Severity.WARNING, f"Mission continues with motor {rotor + 1} at {lam:.2f}")
+        if in_mission and c.mode != Px4Mode.AUTO_MISSION:
+            self.say(Severity.CRITICAL, f"Mission paused at item {c.nav.current_seq}: motor failure")
+
+    def _pause_mission_for_spin(self, names: str) -> None:
+        """COM_ACT_FAIL_ACT 0 warns only; but a spinning vehicle (yaw given up) does not fly a
+        mission on: it holds, and only a command from the GCS resumes the mission."""
+        c = self.commander
+        if c.mode == Px4Mode.AUTO_MISSION and int(self.params.get("COM_ACT_FAIL_ACT")) == 0:
+            c.request_mode(Px4Mode.AUTO_LOITER, f"Mission paused: motor {names} lost, holding (resume only on command)")
 
     def _spin_config(self) -> SpinConfig:
         p = self.params
@@ -1094,6 +1131,7 @@ class Autopilot:
             self.spin = PiSpinController(self.model, failed, PiSpinConfig())
             self.controller = "pi_spin"
             self.say(Severity.CRITICAL, f"FTC: motor {names} lost, PI with yaw sacrificed (report 4.2)")
+            self._pause_mission_for_spin(names)
             return
         cfg = self._spin_config()
         ready = self._spin_ready.pop(failed, None)
@@ -1115,6 +1153,7 @@ class Autopilot:
                 Severity.EMERGENCY,
                 f"FTC: spin {eq.spin_rate_rad_s:.1f} rad/s exceeds 85% of the gyro range {gyro_lim:.1f} rad/s",
             )
+        self._pause_mission_for_spin(names)
         if eq.feasible:
             self.controller = "mpc_spin"
             self.say(
@@ -1193,6 +1232,7 @@ class Autopilot:
         lat, lon, alt = ned_to_geodetic(pos[0], pos[1], pos[2], h[0], h[1], h[2])
         present, enabled, health = self.sensor_bits()
         c = self.commander
+        ms_ = c.nav.status()
         return VehicleSnapshot(
             time_us=self.time_us,
             armed=c.armed,
@@ -1222,7 +1262,20 @@ class Autopilot:
             torque_sp_n_m=self.wrench.torque_n_m,
             extra=dict(self.extra),
             estimator=self.estimator_report(),
+            mission_seq=ms_.seq,
+            mission_total=ms_.total,
+            mission_state=int(ms_.state),
         )
+
+    def drain_mission_events(self) -> tuple[list[int], bool]:
+        """The mission items reached since the last call (MISSION_ITEM_REACHED each) and
+        whether the current item changed (MISSION_CURRENT to send at once)."""
+        nav = self.commander.nav
+        reached = list(nav.reached)
+        nav.reached.clear()
+        changed = nav.current_changed
+        nav.current_changed = False
+        return reached, changed
 
 
 __all__ = ["Autopilot", "SimRequest", "LandedState", "Px4Mode"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+from autopilot import streams
 from autopilot.control import yaw_of
 from autopilot.interfaces import Severity
 
@@ -18,6 +19,8 @@ MSG_MANUAL_CONTROL = 69
 MSG_SET_ATTITUDE_TARGET = 82
 MSG_SET_POSITION_TARGET_LOCAL_NED = 84
 OFFBOARD_MESSAGES = frozenset({MSG_SET_ATTITUDE_TARGET, MSG_SET_POSITION_TARGET_LOCAL_NED, MSG_MANUAL_CONTROL})
+# offboard set points are flown (autopilot/offboard.py): AUTOPILOT_VERSION says so
+streams.declare_capability("offboard", streams.CAP_SET_ATTITUDE_TARGET | streams.CAP_SET_POSITION_TARGET_LOCAL_NED)
 JOYSTICK_RC_IN_MODES = (1, 2, 3)  # COM_RC_IN_MODE values that take a joystick
 WARN_INTERVAL_US = 1_000_000
 

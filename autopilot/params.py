@@ -100,7 +100,6 @@ PARAM_TABLE: tuple[ParamDef, ...] = (
     _p("COM_DISARM_LAND", _F, 2.0, -1.0, 20.0, "s", "Auto disarm after landing (-1 off)"),
     _p("COM_DISARM_PRFLT", _F, 10.0, -1.0, 20.0, "s", "Auto disarm if no takeoff (-1 off)"),
     _p("COM_DL_LOSS_T", _F, 10.0, 5.0, 300.0, "s", "GCS data link loss timeout (simulated)"),
-    _p("NAV_DLL_ACT", _I, 0, 0, 6, "", "Data link loss action: 0 off, 1 hold, 3 land"),
     _p("COM_OF_LOSS_T", _F, 1.0, 0.0, 60.0, "s", "Offboard loss timeout: no set point for this long (simulated)"),
     _p(
         "COM_OBL_RC_ACT",
@@ -111,7 +110,16 @@ PARAM_TABLE: tuple[ParamDef, ...] = (
         "",
         "After offboard loss: 0 Position, 1 Altitude, 2 Manual (no sticks: Position), 3 Return, 4 Land, 5 Hold",
     ),
-    _p("COM_ACT_FAIL_ACT", _I, 0, 0, 4, "", "After motor failure: 0 keep flying, 1 hold, 2 land"),
+    _p("NAV_DLL_ACT", _I, 0, 0, 3, "", "Data link loss action: 0 off, 1 hold, 2 return (RTL), 3 land"),
+    _p("COM_ACT_FAIL_ACT", _I, 0, 0, 3, "", "After motor failure: 0 warn (a mission pauses), 1 hold, 2 land, 3 RTL"),
+    # --- Navigator: missions and return (PX4 navigator) -----------------------------------
+    _p("NAV_ACC_RAD", _F, 2.0, 0.05, 200.0, "m", "Waypoint acceptance radius (an item's param2 overrides)"),
+    _p("NAV_MC_ALT_RAD", _F, 0.8, 0.05, 200.0, "m", "Waypoint vertical acceptance radius"),
+    _p("MIS_YAW_ERR", _F, 12.0, 0.0, 90.0, "deg", "Heading error within which a waypoint's yaw is reached"),
+    _p("MIS_YAW_TMT", _F, -1.0, -1.0, 20.0, "s", "Time to wait for a waypoint's heading (-1: no limit)"),
+    _p("RTL_RETURN_ALT", _F, 60.0, 0.0, 150.0, "m", "RTL: return altitude above home (stays higher if higher)"),
+    _p("RTL_DESCEND_ALT", _F, 30.0, 2.0, 100.0, "m", "RTL: altitude above home to descend to before landing"),
+    _p("RTL_LAND_DELAY", _F, 0.0, -1.0, 300.0, "s", "RTL: hover time at the descend altitude (-1: hold there)"),
     _p("COM_ARM_CHK", _I, 1, 0, 1, "", "Pre-arm checks on"),
     _p("NAV_RCL_ACT", _I, 0, 0, 6, "", "RC loss action (unused: no RC in SITL)"),
     _p(
