@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+from ftc_common.atomic_file import write_text_atomic
 
 # MAV_CMD values of the items flown
 NAV_WAYPOINT = 16
@@ -211,15 +211,7 @@ def save_mission(path: Path, items: tuple[MissionItem, ...], current: int) -> No
         "items": [_item_json(it) for it in items],
     }
     text = json.dumps(data, indent=1) + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text)
 
 
 _INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y", "mission_type")

@@ -20,13 +20,13 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import struct
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from enum import IntEnum
 from pathlib import Path
+
+from ftc_common.atomic_file import write_text_atomic
 
 log = logging.getLogger(__name__)
 
@@ -437,15 +437,7 @@ class ParamStore:
                 vs = str(int(v)) if p.type == ParamType.INT32 else repr(float(v))
                 lines.append(f"1\t1\t{p.name}\t{vs}\t{int(p.type)}")
             text = "\n".join(lines) + "\n"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        write_text_atomic(path, text)
 
     def load_file(self, path: Path | str) -> LoadResult:
         """Load values from a file written by :meth:`save_file` (or a subset of one).
