@@ -185,8 +185,9 @@ def test_discovery_version_params_home_mission_timesync_health(tmp_path: Path) -
             assert st.onboard_control_sensors_enabled & bit, f"{name} not enabled"
             assert st.onboard_control_sensors_health & bit, f"{name} not healthy"
 
-        # refusals: modes we do not fly, an unknown command, arm with NaN p1
-        for name in ("MANUAL", "ALTCTL", "STABILIZED"):
+        # refusals: modes we do not fly (ALTCTL is flown now: the joystick, autopilot/manual_control.py),
+        # an unknown command, arm with NaN p1
+        for name in ("MANUAL", "STABILIZED"):
             assert set_mode(gcs, name) == ML.MAV_RESULT_UNSUPPORTED, name
         assert gcs.command(31999, 1.0) == ML.MAV_RESULT_UNSUPPORTED
         assert gcs.command(ML.MAV_CMD_COMPONENT_ARM_DISARM, NAN) == ML.MAV_RESULT_DENIED
