@@ -201,6 +201,7 @@ class Autopilot:
         self._spin_ready: dict[tuple[int, ...], _ReadySpin] = {}
         self.offboard = Offboard()  # the offboard set point stream (autopilot/offboard.py)
         self.manual = ManualControl()  # MANUAL_CONTROL sticks (autopilot/manual_control.py)
+        self._stick_cfg = self._stick_config()
         self._manual_mode: Px4Mode | None = None
         self._offboard_failsafe = False  # the failsafe flag was set by an offboard loss
         self.tuner: AutotuneSession | None = None
@@ -318,6 +319,24 @@ class Autopilot:
     def _sensor_fdi_config(self) -> Any:
         return config_from_values({n: float(self.params.get(n)) for n in _SENSOR_FDI_NAMES if n in self.params})
 
+    def _stick_config(self) -> StickConfig:
+        """The stick shaping (PX4's MPC_* manual parameters, COM_RC_LOSS_T), rebuilt only when one
+        of them changes (:meth:`_on_param`), not every frame."""
+        p = self.params
+        return StickConfig(
+            deadzone=float(p.get("MPC_HOLD_DZ")),
+            xy_expo=float(p.get("MPC_XY_MAN_EXPO")),
+            z_expo=float(p.get("MPC_Z_MAN_EXPO")),
+            yaw_expo=float(p.get("MPC_YAW_EXPO")),
+            vel_manual_m_s=float(p.get("MPC_VEL_MANUAL")),
+            xy_vel_max_m_s=float(p.get("MPC_XY_VEL_MAX")),
+            z_vel_max_up_m_s=float(p.get("MPC_Z_VEL_MAX_UP")),
+            z_vel_max_dn_m_s=float(p.get("MPC_Z_VEL_MAX_DN")),
+            tilt_max_rad=_deg(p, "MPC_MAN_TILT_MAX"),
+            yaw_rate_max_rad_s=_deg(p, "MPC_MAN_Y_MAX"),
+            loss_timeout_s=float(p.get("COM_RC_LOSS_T")),
+        )
+
     def _on_param(self, name: str, value: Any) -> None:
         if name in _SENSOR_FDI_NAMES:
             try:
@@ -337,6 +356,8 @@ class Autopilot:
                 self.detector = RotorFaultDetector(self.model, cfg)
             return
         group = name.split("_", 1)[0]
+        if group == "MPC" or name == "COM_RC_LOSS_T":
+            self._stick_cfg = self._stick_config()
         if group in ("NAV", "MIS", "RTL") or name == "MPC_XY_CRUISE":
             self.commander.nav.settings = self._nav_settings()
         if name.startswith("MC_"):
@@ -465,20 +486,7 @@ class Autopilot:
                 sp = PositionSetpoint(state.pos_ned_m, yaw_rad=c.yaw_sp)
         if mc.sticks is None and c.mode == Px4Mode.POSCTL:
             return sp
-        p = self.params
-        cfg = StickConfig(
-            deadzone=float(p.get("MPC_HOLD_DZ")),
-            xy_expo=float(p.get("MPC_XY_MAN_EXPO")),
-            z_expo=float(p.get("MPC_Z_MAN_EXPO")),
-            yaw_expo=float(p.get("MPC_YAW_EXPO")),
-            vel_manual_m_s=float(p.get("MPC_VEL_MANUAL")),
-            xy_vel_max_m_s=float(p.get("MPC_XY_VEL_MAX")),
-            z_vel_max_up_m_s=float(p.get("MPC_Z_VEL_MAX_UP")),
-            z_vel_max_dn_m_s=float(p.get("MPC_Z_VEL_MAX_DN")),
-            tilt_max_rad=_deg(p, "MPC_MAN_TILT_MAX"),
-            yaw_rate_max_rad_s=_deg(p, "MPC_MAN_Y_MAX"),
-            loss_timeout_s=float(p.get("COM_RC_LOSS_T")),
-        )
+        cfg = self._stick_cfg
         if mc.sticks is not None and not mc.lost_said and mc.fresh(self.time_us, cfg.loss_timeout_s) is None:
             mc.lost_said = True
             self.say(Severity.WARNING, "Manual control lost: sticks centred (hold)")

@@ -144,3 +144,17 @@ def test_altctl_hover_climb_tilt_and_stick_loss(pilot: Pilot) -> None:
     assert "Manual control lost: sticks centred (hold)" in pilot.texts()
     roll_deg = math.degrees(euler_of(pair.sim.state.quat_wxyz)[0])
     assert abs(roll_deg) < 2.0 and abs(pilot.pos()[2] - z_lost) < 0.5  # level, holding its altitude
+
+
+def test_a_stick_parameter_change_reaches_the_stick_shaping() -> None:
+    """The stick shaping is built from the parameters once and rebuilt when one changes (not per frame)."""
+    import math as _m
+
+    from autopilot.core import Autopilot
+    from autopilot.params import ParamStore
+    from ftc_common.vehicle import load_vehicle
+
+    params = ParamStore()
+    ap = Autopilot(load_vehicle("eth"), params)
+    assert params.set("MPC_MAN_TILT_MAX", 20.0).ok and params.set("COM_RC_LOSS_T", 0.8).ok
+    assert ap._stick_cfg.tilt_max_rad == _m.radians(20.0) and ap._stick_cfg.loss_timeout_s == 0.8
