@@ -22,6 +22,7 @@ already sent, without stepping the controllers twice.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import signal
@@ -518,6 +519,9 @@ class AutopilotProcess:
                 "skipped_frames": s.skipped_frames,
                 "rx_bad": s.rx_bad,
                 "rx_unexpected": s.rx_unexpected,
+            },
+            "missions": {
+                name: dataclasses.asdict(link.mission.stats) for name, link in (("gcs", self.gcs), ("api", self.api))
             },
             "stop_reason": self.stop_reason or "done",
         }

@@ -1,7 +1,7 @@
 """The ``ftc`` console command: ground-station tools speaking MAVLink (pymavlink) only.
 
-Subcommands: sitl, keygen, watch, cmd, param, inject, tune, record, replay, plot, demo, figures,
-campaign. Every tool that talks to a vehicle takes ``--connect`` (a pymavlink connection string, default
+Subcommands: sitl, keygen, watch, cmd, param, mission, inject, tune, record, replay, plot, demo,
+figures, campaign. Every tool that talks to a vehicle takes ``--connect`` (a pymavlink connection string, default
 ``udpin:0.0.0.0:14550`` as QGroundControl listens) and works against a real PX4 SITL as well.
 """
 
@@ -143,6 +143,24 @@ def build_parser() -> argparse.ArgumentParser:
 
     for leaf in psub.choices.values():
         _add_link_options(leaf, leaf=True)
+
+    p = sub.add_parser("mission", help="mission protocol: upload / download a QGC WPL 110 file, clear")
+    _add_link_options(p)
+    msub = p.add_subparsers(dest="action", required=True, metavar="ACTION")
+    c = msub.add_parser("upload", help="upload a QGC WPL 110 plain-text mission file")
+    c.add_argument("file")
+    c = msub.add_parser("download", help="download the vehicle's mission (print it, or -o FILE)")
+    c.add_argument("-o", "--output", default=None, metavar="FILE", help="write a QGC WPL 110 file")
+    msub.add_parser("clear", help="MISSION_CLEAR_ALL")
+    for leaf in msub.choices.values():
+        _add_link_options(leaf, leaf=True)
+        leaf.add_argument(
+            "--retries", type=int, default=5, help="resends after an unanswered wait (default 5, as QGroundControl)"
+        )
+        leaf.add_argument(
+            "--retry-timeout", type=float, default=1.5, metavar="S",
+            help="seconds to wait for each answer (default 1.5, as QGroundControl)",
+        )  # fmt: skip
 
     p = sub.add_parser("inject", help="MAV_CMD_INJECT_FAILURE (needs SYS_FAILURE_EN = 1 on the vehicle)")
     _add_link_options(p)
@@ -308,6 +326,14 @@ def _run(args: argparse.Namespace) -> int:
     from autopilot.signing import SigningKeyError
     from gcs_tools import commands
 
+    if args.command == "mission" and args.action == "upload":  # a bad file is refused before connecting
+        from gcs_tools.mission_file import MissionFileError, read_mission_file
+
+        try:
+            read_mission_file(Path(args.file))
+        except MissionFileError as exc:
+            print(f"ftc mission upload: {exc}", file=sys.stderr)
+            return 2
     try:
         client = _client(args)
     except (ConnectionError, SigningKeyError) as exc:
@@ -354,6 +380,12 @@ def _run(args: argparse.Namespace) -> int:
                 if a is not None
             ]
             return commands.run_param(client, args.action, extra, out)
+        if args.command == "mission":
+            path = getattr(args, "file", None) or getattr(args, "output", None)
+            if args.retries < 0 or not args.retry_timeout > 0:
+                print("ftc mission: --retries must be >= 0 and --retry-timeout > 0", file=sys.stderr)
+                return 2
+            return commands.run_mission(client, args.action, path, out, args.retries, args.retry_timeout)
         if args.command == "inject":
             try:
                 if args.target == "motor":

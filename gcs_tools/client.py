@@ -31,6 +31,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from ftc_common.px4 import AUTOPILOT_COMPID, AUTOPILOT_SYSID  # noqa: E402
+from gcs_tools.mission_file import WireItem  # noqa: E402
 
 DEFAULT_CONNECT = "udpin:0.0.0.0:14550"
 GCS_SYSID = 255
@@ -58,6 +59,9 @@ COMMAND_SENDS = 3  # QGC Vehicle::_mavCommandMaxRetryCount: transmissions of one
 COMMAND_ACK_TIMEOUT_S = 3.0  # QGC Vehicle::_mavCommandAckTimeoutMSecs
 PARAM_SENDS = 3  # QGC ParameterManager: 1 + kParamSetRetryCount (2), 1 + kParamRequestReadRetryCount (2)
 PARAM_ACK_TIMEOUT_S = 1.0  # QGC ParameterManager::kWaitForParamValueAckMs
+MISSION_ACK_TIMEOUT_S = 1.5  # QGC PlanManager::_ackTimeoutMilliseconds: the wait for each answer
+MISSION_RETRIES = 5  # QGC PlanManager::_maxRetryCount: resends after a wait that timed out
+MISSION_TYPE_MISSION = 0
 
 
 def result_name(result: int | None) -> str:
@@ -127,6 +131,21 @@ class ParamValue:
     param_type: int
     index: int
     count: int
+
+
+@dataclass(frozen=True)
+class MissionTransfer:
+    """Outcome of a mission upload, download or clear: the MAV_MISSION_RESULT (None: the vehicle
+    stopped answering), the items (a download's), messages sent and waits that timed out."""
+
+    result: int | None
+    items: tuple[WireItem, ...] = ()
+    sends: int = 0
+    timeouts: int = 0
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mavlink2.MAV_MISSION_ACCEPTED
 
 
 class VehicleClient:
@@ -421,6 +440,137 @@ class VehicleClient:
                 if idx not in found:
                     self.mav.param_request_read_send(self.target_system, self.target_component, b"", idx)
         return [found[i] for i in sorted(found)]
+
+    # ----------------------------------------------------------------- missions
+    def _for_us(self, m: Message) -> bool:
+        return bool(m.target_system in (0, self.mav.srcSystem) and m.target_component in (0, self.mav.srcComponent))
+
+    def _exchange(
+        self,
+        send: Callable[[], None],
+        answer: Callable[[Message], bool],
+        kinds: tuple[str, ...],
+        retries: int,
+        timeout_s: float,
+        counts: list[int],
+    ) -> Message | None:
+        """Send, wait ``timeout_s`` for a message of ``kinds`` that ``answer`` accepts, resend
+        after each timeout up to ``retries`` times; ``counts`` [sends, timeouts] is updated."""
+        send()
+        counts[0] += 1
+        for attempt in range(retries + 1):
+            m = self.wait_for(kinds, timeout_s, lambda m: self._for_us(m) and answer(m))
+            if m is not None:
+                return m
+            counts[1] += 1
+            if attempt < retries:
+                send()
+                counts[0] += 1
+        return None
+
+    def mission_upload(
+        self,
+        items: list[WireItem],
+        *,
+        mission_type: int = MISSION_TYPE_MISSION,
+        retries: int = MISSION_RETRIES,
+        timeout_s: float = MISSION_ACK_TIMEOUT_S,
+    ) -> MissionTransfer:
+        """Upload ``items`` with the mission protocol (MISSION_COUNT, then a MISSION_ITEM_INT for each
+        MISSION_REQUEST_INT / MISSION_REQUEST, until the vehicle's MISSION_ACK).
+
+        Retries as QGroundControl's PlanManager: each answer is awaited ``timeout_s`` and the
+        COUNT is sent again when the vehicle did not ask for an item; the vehicle asks again for an
+        item it did not get (PX4 every 0.25 s). Beyond QGroundControl, which fails the upload when
+        the final MISSION_ACK is lost, the last item is sent again: PX4 acks its duplicate again."""
+        counts = [0, 0]
+        ts, tc = self.target_system, self.target_component
+        n = len(items)
+
+        def count() -> None:
+            self.mav.mission_count_send(ts, tc, n, mission_type)
+
+        def item_sender(seq: int) -> Callable[[], None]:
+            it = items[seq]
+
+            def send() -> None:
+                self.mav.mission_item_int_send(
+                    ts, tc, seq, it.frame, it.command, it.current, it.autocontinue,
+                    it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z, mission_type,
+                )  # fmt: skip
+
+            return send
+
+        def ours(m: Message) -> bool:
+            return int(getattr(m, "mission_type", 0)) == mission_type
+
+        send: Callable[[], None] = count
+        kinds = ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
+        while True:
+            m = self._exchange(send, ours, kinds, retries, timeout_s, counts)
+            if m is None:
+                return MissionTransfer(None, (), counts[0], counts[1])
+            if m.get_type() == "MISSION_ACK":
+                return MissionTransfer(int(m.type), (), counts[0], counts[1])
+            if not 0 <= int(m.seq) < n:
+                send = count  # a request outside the mission: start again from the count
+                continue
+            send = item_sender(int(m.seq))
+
+    def mission_download(
+        self,
+        *,
+        mission_type: int = MISSION_TYPE_MISSION,
+        retries: int = MISSION_RETRIES,
+        timeout_s: float = MISSION_ACK_TIMEOUT_S,
+    ) -> MissionTransfer:
+        """Download the vehicle's mission (MISSION_REQUEST_LIST, MISSION_COUNT, then a
+        MISSION_REQUEST_INT per item, each resent after ``timeout_s``, then MISSION_ACK)."""
+        counts = [0, 0]
+        ts, tc = self.target_system, self.target_component
+
+        def ours(m: Message) -> bool:
+            return int(getattr(m, "mission_type", 0)) == mission_type
+
+        m = self._exchange(
+            lambda: self.mav.mission_request_list_send(ts, tc, mission_type),
+            ours, ("MISSION_COUNT",), retries, timeout_s, counts,
+        )  # fmt: skip
+        if m is None:
+            return MissionTransfer(None, (), counts[0], counts[1])
+        got: list[WireItem] = []
+        for seq in range(int(m.count)):
+            it = self._exchange(
+                lambda seq=seq: self.mav.mission_request_int_send(ts, tc, seq, mission_type),  # type: ignore[misc]
+                lambda m, seq=seq: ours(m) and int(m.seq) == seq,  # type: ignore[misc]
+                ("MISSION_ITEM_INT",), retries, timeout_s, counts,
+            )  # fmt: skip
+            if it is None:
+                return MissionTransfer(None, tuple(got), counts[0], counts[1])
+            got.append(
+                WireItem(int(it.frame), int(it.command), int(it.current), int(it.autocontinue), float(it.param1),
+                         float(it.param2), float(it.param3), float(it.param4), int(it.x), int(it.y), float(it.z))
+            )  # fmt: skip
+        self.mav.mission_ack_send(ts, tc, mavlink2.MAV_MISSION_ACCEPTED, mission_type)
+        counts[0] += 1
+        return MissionTransfer(mavlink2.MAV_MISSION_ACCEPTED, tuple(got), counts[0], counts[1])
+
+    def mission_clear(
+        self,
+        *,
+        mission_type: int = MISSION_TYPE_MISSION,
+        retries: int = MISSION_RETRIES,
+        timeout_s: float = MISSION_ACK_TIMEOUT_S,
+    ) -> MissionTransfer:
+        """MISSION_CLEAR_ALL, resent after ``timeout_s`` until the vehicle's MISSION_ACK."""
+        counts = [0, 0]
+        ts, tc = self.target_system, self.target_component
+        m = self._exchange(
+            lambda: self.mav.mission_clear_all_send(ts, tc, mission_type),
+            lambda m: int(getattr(m, "mission_type", 0)) == mission_type,
+            ("MISSION_ACK",), retries, timeout_s, counts,
+        )  # fmt: skip
+        return MissionTransfer(None if m is None else int(m.type), (), counts[0], counts[1])
 
 
 def nan7() -> tuple[float, float, float, float, float, float, float]:

@@ -24,6 +24,12 @@ from gcs_tools.client import (
     VehicleClient,
     mavlink2,
 )
+from gcs_tools.mission_file import (
+    MissionFileError,
+    format_mission_text,
+    read_mission_file,
+    write_mission_file,
+)
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_TAKEOFF = 22
@@ -180,6 +186,46 @@ def local_origin_from_position(gpos: Message, lpos: Message) -> tuple[float, flo
 def _print_result(name: str, res: CommandResult, out: TextIO) -> None:
     extra = f" (after {res.attempts} attempts)" if res.attempts > 1 else ""
     print(f"{name}: {res.text}{extra}", file=out)
+
+
+def mission_result_name(result: int | None) -> str:
+    """MAV_MISSION_RESULT in words (``ACCEPTED``, ``INVALID_PARAM7``, ...); None: "no answer"."""
+    if result is None:
+        return "no answer"
+    entry = mavlink2.enums["MAV_MISSION_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_MISSION_") if entry is not None else f"result {result}"
+
+
+def run_mission(
+    client: VehicleClient, action: str, path: str | None, out: TextIO, retries: int = 5, timeout_s: float = 1.5
+) -> int:
+    """``ftc mission upload FILE|download [-o FILE]|clear`` (QGC WPL 110 files; by default
+    QGroundControl's retries: each answer awaited ``timeout_s``, ``retries`` resends)."""
+    if action == "upload":
+        assert path is not None
+        try:
+            items = read_mission_file(Path(path))
+        except MissionFileError as exc:
+            print(f"ftc mission upload: {exc}", file=out)
+            return 2
+        res = client.mission_upload(items, retries=retries, timeout_s=timeout_s)
+        print(f"mission upload of {len(items)} items: {mission_result_name(res.result)}"
+              f" ({res.sends} messages sent, {res.timeouts} timeouts)", file=out)  # fmt: skip
+        return 0 if res.accepted else 1
+    if action == "download":
+        res = client.mission_download(retries=retries, timeout_s=timeout_s)
+        if not res.accepted:
+            print(f"mission download: {mission_result_name(res.result)} after {len(res.items)} items", file=out)
+            return 1
+        if path is None:
+            out.write(format_mission_text(list(res.items)))
+        else:
+            write_mission_file(Path(path), list(res.items))
+            print(f"saved {len(res.items)} mission items to {path}", file=out)
+        return 0
+    res = client.mission_clear(retries=retries, timeout_s=timeout_s)
+    print(f"mission clear: {mission_result_name(res.result)}", file=out)
+    return 0 if res.accepted else 1
 
 
 def connect_vehicle(client: VehicleClient, timeout_s: float, out: TextIO) -> bool:

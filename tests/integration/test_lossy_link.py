@@ -1,7 +1,8 @@
 """Issue 17 item 3: a lossy link (a UDP proxy in the test suite that drops 30 %, duplicates 5 %
 and reorders datagrams, both ways, seeded) between a ground station and the autopilot's API
-link. Parameter sets and commands complete through the client's retries; nothing is applied
-twice (a retried takeoff climbs once, a retried PARAM_SET is idempotent). The proxy takes the
+link. Parameter sets, commands and mission uploads complete through the clients' retries; nothing
+is applied twice (a retried takeoff climbs once, a retried PARAM_SET is idempotent, a mission
+whose items and ACK were lost and resent is stored once). The proxy takes the
 API port (the autopilot's API link streams there, like MAVSDK listening); the pair's own clean
 GCS on the GCS port watches the flight."""
 
@@ -15,6 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from autopilot.mission import load_mission
+from ftc_common.geo import HOME_ALT_MSL_M, HOME_LAT_DEG, HOME_LON_DEG, ned_to_geodetic
+from gcs_tools import cli
+from gcs_tools.mission_file import WireItem, format_mission_text, read_mission_file, write_mission_file
 from gcs_tools.scripted import NAN, Gcs, free_udp_port, sitl_pair
 
 pytestmark = pytest.mark.integration
@@ -124,3 +129,61 @@ def test_commands_and_parameters_complete_over_a_lossy_link_and_act_once(tmp_pat
             gcs.release_clock()
             proxy.close()
             lossy.close()
+
+
+def _mission() -> list[WireItem]:
+    """Takeoff to 5 m, three waypoints of a 6 m square, land: global frame 3 (relative altitude),
+    as QGroundControl writes a plan file."""
+    out = [WireItem(3, 22, 1, 1, 0.0, 0.0, 0.0, NAN, 0, 0, 5.0)]
+    for n, e in ((6.0, 0.0), (6.0, 6.0), (0.0, 6.0)):
+        lat, lon, _ = ned_to_geodetic(n, e, 0.0, HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_MSL_M)
+        out.append(WireItem(3, 16, 0, 1, 0.0, 0.5, 0.0, NAN, round(lat * 1e7), round(lon * 1e7), 5.0))
+    out.append(WireItem(3, 21, 0, 1, 0.0, 0.0, 0.0, NAN, 0, 0, 0.0))
+    return out
+
+
+def test_mission_upload_and_download_complete_over_a_lossy_link_and_store_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``ftc mission upload`` and ``download`` through the lossy proxy: the count, a download's
+    requests or the last item sent again after each unanswered wait; the vehicle asks again every
+    0.25 s for items it did not get. The mission comes back item for item, the vehicle stored it
+    once (its exit summary counts the uploads it accepted on each link) and saved it to its file.
+    The tool runs with 20 resends 0.3 s apart, not QGroundControl's 5 after 1.5 s: through 30 %
+    loss each way one exchange fails with p 0.51, so 6 tries of a download's item all fail with
+    p 1.8 % (about 10 % for a 5-item mission), 21 tries with p 7e-7."""
+    summary = tmp_path / "ap_summary.json"
+    with sitl_pair(tmp_path, seed=3, truth_rate_hz=None, autopilot_args=("--summary-out", str(summary))) as pair:
+        port = free_udp_port()
+        proxy = LossyProxy(pair.api_port, port, seed=11)
+        link = ["--connect", f"udpin:127.0.0.1:{port}", "--timeout", "30", "--retries", "20", "--retry-timeout", "0.3"]
+        plan = tmp_path / "square.waypoints"
+        write_mission_file(plan, _mission())
+        try:
+            assert cli.main(["mission", "upload", str(plan), *link]) == 0
+            up = capsys.readouterr().out
+            assert "mission upload of 5 items: ACCEPTED" in up, up
+            back = tmp_path / "back.waypoints"
+            assert cli.main(["mission", "download", "-o", str(back), *link]) == 0
+            assert format_mission_text(read_mission_file(back)) == format_mission_text(_mission())
+            print(f"proxy {proxy.counts}; {up.strip()}")
+            assert proxy.counts["dropped"] > 10 and proxy.counts["duplicated"] > 0 and proxy.counts["reordered"] > 0
+        finally:
+            proxy.close()
+        assert pair.params_path is not None
+        stored = load_mission(pair.params_path.parent / "ftc_mission.json")
+        assert stored.ok and [(it.command, it.x, it.y, it.z) for it in stored.items] == [
+            (it.command, it.x, it.y, it.z) for it in _mission()
+        ]
+        pair.stop()
+    missions = json.loads(summary.read_text())["missions"]
+    assert missions["api"]["uploads_accepted"] == 1 and missions["api"]["uploads_refused"] == 0, missions
+    assert missions["gcs"]["uploads_accepted"] == 0
+
+
+def test_a_bad_mission_file_is_refused_before_connecting(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.waypoints"
+    bad.write_text("QGC WPL 110\n0\t1\t3\t22\t0\t0\t0\t0\t0\t0\tfive\t1\n")
+    assert cli.main(["mission", "upload", str(bad), "--connect", "udpin:127.0.0.1:9", "--timeout", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert "line 2: field z 'five' is not a number" in err, err
