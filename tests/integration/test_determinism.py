@@ -3,8 +3,13 @@ identical ground truth and the same STATUSTEXTs at the same simulated times, wit
 position step and a fault injected by the ground station with MAV_CMD_INJECT_FAILURE, all acted at
 exact simulated times; another seed gives another flight (the comparison can fail).
 
-The one STATUSTEXT that is about the machine and not the flight, the frame-budget WARNING
-("Frame overrun: ..."), measures wall time and is left out of the comparison."""
+The STATUSTEXTs that are about the machine and not the flight measure wall time and are left out
+of the comparison: the frame-budget WARNING ("Frame overrun: ...") and, in lockstep, the sensor
+timeout ("Sensor timeout: no simulator data for 0.4 s", "Sensor data resumed after ..."): no
+simulated time passes while the simulator is silent, so the timeout is judged on the wall clock
+(issue 17: "simulated or wall time, whichever applies"), and a simulator process kept off the CPU
+for 0.4 s by a loaded machine is reported (seen once at load 13); the flight does not change (in
+lockstep the autopilot waits), and the ground truth and every other text are still compared."""
 
 from __future__ import annotations
 
@@ -18,7 +23,7 @@ import pytest
 from gcs_tools.scripted import sitl_pair
 
 pytestmark = pytest.mark.integration
-WALL_CLOCK_TEXTS = ("Frame overrun",)  # the frame budget's warning: wall time, not the flight
+WALL_CLOCK_TEXTS = ("Frame overrun", "Sensor timeout", "Sensor data resumed")  # wall time, not the flight
 
 
 def _flight(workdir: Path, seed: int) -> dict[str, Any]:
