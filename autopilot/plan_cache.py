@@ -175,6 +175,11 @@ def write_package(directory: Path = PACKAGE_DIR, vehicles: tuple[str, ...] = PAC
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ftc_common.blas import one_blas_thread
+
+    # plan on one BLAS thread, as the flight processes do: a threaded OpenBLAS sums the planner's
+    # matrix products in another order, and its plans differed from the ones a process computes
+    one_blas_thread()
     from autopilot.app import parse_scale
     from autopilot.core import Autopilot
     from autopilot.params import ParamStore

@@ -42,6 +42,7 @@ _OSQP_V1 = int(str(osqp.__version__).split(".")[0]) >= 1
 _WARM: dict[str, bool] = {"warm_starting": True} if _OSQP_V1 else {"warm_start": True}
 _NO_RAISE: dict[str, bool] = {"raise_error": False} if _OSQP_V1 else {}
 _POLISH_OFF: dict[str, bool] = {"polishing": False} if _OSQP_V1 else {"polish": False}
+_INFTY = 1e30  # OSQP_INFTY: OSQP treats bounds beyond it as infinite
 
 
 def augment_incremental(A_m: Array, B_m: Array, C_m: Array) -> tuple[Array, Array, Array]:
@@ -177,6 +178,7 @@ class LaguerreMpc:
         self._A_u = np.vstack(rows)
         self.u_min = np.asarray(u_min, dtype=float)
         self.u_max = np.asarray(u_max, dtype=float)
+        self._tol_span = 1e-4 * np.maximum(self.u_max - self.u_min, 1e-12)
         # optional output constraints: y(k+m) = C (A^m x + Phi(m)^T eta)
         self._A_y = np.zeros((0, n_eta))
         self._CA_pow = np.zeros((0, self.A.shape[0]))
@@ -250,10 +252,19 @@ class LaguerreMpc:
         return new
 
     def _bounds(self, x: Array, u_prev: Array, u_max: Array | None = None) -> tuple[Array, Array]:
-        lo_u = np.tile(self.u_min - u_prev, self._n_pts)
-        hi_u = np.tile((self.u_max if u_max is None else u_max) - u_prev, self._n_pts)
-        cx = self._CA_pow @ x
-        return np.concatenate([lo_u, self._y_lo - cx]), np.concatenate([hi_u, self._y_hi - cx])
+        """The constraint bounds ``(l, u)`` of the QP: the input limits minus ``u_prev`` at each
+        constraint point, then the output limits minus their free response (fresh arrays)."""
+        nu, npts = len(u_prev), self._n_pts
+        m = nu * npts
+        lo = np.empty(m + len(self._y_lo))
+        hi = np.empty_like(lo)
+        lo[:m].reshape(npts, nu)[:] = self.u_min - u_prev  # np.tile's values, without its overhead
+        hi[:m].reshape(npts, nu)[:] = (self.u_max if u_max is None else u_max) - u_prev
+        if len(self._y_lo):
+            cx = self._CA_pow @ x
+            np.subtract(self._y_lo, cx, out=lo[m:])
+            np.subtract(self._y_hi, cx, out=hi[m:])
+        return lo, hi
 
     def qp(self, x: Array, u_prev: Array) -> tuple[Array, Array, Array, Array, Array]:
         """The QP for state ``x`` and last input ``u_prev``: ``(P, q, A, l, u)`` meaning
@@ -264,9 +275,9 @@ class LaguerreMpc:
     def _outside(self, u_now: Array, top: Array) -> tuple[bool, float]:
         """Whether ``u_now`` leaves [u_min, top] by more than 1e-4 of the range, and by how much
         it leaves it at most (input units, 0 inside)."""
-        span = np.maximum(self.u_max - self.u_min, 1e-12)
-        viol = bool(np.any(u_now < self.u_min - 1e-4 * span) or np.any(u_now > top + 1e-4 * span))
-        return viol, float(max(0.0, np.max(self.u_min - u_now), np.max(u_now - top)))
+        tol = self._tol_span  # 1e-4 of max(u_max - u_min, 1e-12)
+        viol = bool((u_now < self.u_min - tol).any() or (u_now > top + tol).any())
+        return viol, float(max(0.0, (self.u_min - u_now).max(), (u_now - top).max()))
 
     def _first_move_inside(self, eta: object, u_prev: Array, top: Array) -> bool:
         """Whether the first move of a solver iterate keeps u(k) within [u_min, top]."""
@@ -287,20 +298,38 @@ class LaguerreMpc:
         lo, hi = self._bounds(x, u_prev, top)
         t0 = time.perf_counter()
         if self._osqp is not None:
-            self._osqp.update(q=qv, l=lo, u=hi)
-            res = self._osqp.solve(**_NO_RAISE)
-            iters = int(res.info.iter)
-            if iters >= self.config.osqp_max_iter and not self._first_move_inside(res.x, u_prev, top):
-                # stopped at the iteration cap with the applied move outside the limits: carry on
-                # once from where it stopped (warm start), instead of sending a clipped move
+            if _OSQP_V1:
+                # OSQP 1.x's own solver object: OSQP.update/solve add ~60 us of Python per frame
+                # (constant lookups, a derivative cache, an info namespace) around these calls;
+                # the bounds are finite here, so OSQP.update's clamp to +-OSQP_INFTY changes nothing
+                ext = self._osqp._solver
+                ext.update_data_vec(q=qv, l=np.maximum(lo, -_INFTY), u=np.minimum(hi, _INFTY))
+                ext.solve()
+                iters = int(ext.info.iter)
+                x_sol = ext.solution.x
+                if iters >= self.config.osqp_max_iter and not self._first_move_inside(x_sol, u_prev, top):
+                    ext.solve()  # see below
+                    iters += int(ext.info.iter)
+                    x_sol = ext.solution.x
+                dt = time.perf_counter() - t0
+                status = str(ext.info.status)
+                y_sol = ext.solution.y
+            else:
+                self._osqp.update(q=qv, l=lo, u=hi)
                 res = self._osqp.solve(**_NO_RAISE)
-                iters += int(res.info.iter)
-            dt = time.perf_counter() - t0
-            status = str(res.info.status)
-            if res.x is not None and res.y is not None:
-                self._warm = (res.x, res.y)
-            eta = np.asarray(res.x, dtype=float)
-            if res.x is None or not np.all(np.isfinite(eta)):
+                iters = int(res.info.iter)
+                if iters >= self.config.osqp_max_iter and not self._first_move_inside(res.x, u_prev, top):
+                    # stopped at the iteration cap with the applied move outside the limits: carry on
+                    # once from where it stopped (warm start), instead of sending a clipped move
+                    res = self._osqp.solve(**_NO_RAISE)
+                    iters += int(res.info.iter)
+                dt = time.perf_counter() - t0
+                status = str(res.info.status)
+                x_sol, y_sol = res.x, res.y
+            if x_sol is not None and y_sol is not None:
+                self._warm = (x_sol, y_sol)
+            eta = np.asarray(x_sol, dtype=float)
+            if x_sol is None or not np.isfinite(eta).all():
                 eta = np.zeros(self.n_eta)
         else:
             assert self._hild is not None

@@ -48,6 +48,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
+from ftc_common.smallmath import clamp, norm
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 Array = npt.NDArray[np.float64]
@@ -276,9 +277,9 @@ def axis_error(d_body: Array, n_bar: Array) -> Array:
     chord it keeps ``n_bar . nu = 0`` (the model's elimination of ``nu_z``) at any angle, and its
     length grows with the angle up to 180 deg instead of peaking at 90 deg. At 180 deg (no
     shortest turn) it points along the first of the model's basis directions."""
-    c = float(np.clip(d_body @ n_bar, -1.0, 1.0))
+    c = clamp(float(d_body @ n_bar), -1.0, 1.0)
     perp = d_body - c * n_bar
-    s = float(np.linalg.norm(perp))
+    s = norm(perp)
     theta = math.atan2(s, c)
     if s < 1e-9:
         if c > 0.0:

@@ -41,6 +41,7 @@ from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName
 from autopilot.ftc.relaxed_hover import RelaxedHoverEquilibrium, axis_error, linearise, relaxed_hover_equilibrium
 from autopilot.ftc.spinup_plan import PlannerConfig, SpinupPlan, SpinupPlanner, hover_forces, plan_state, switch_state
 from ftc_common.rotation import quat_to_dcm, quat_to_euler
+from ftc_common.smallmath import clamp, clip, norm
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 Array = npt.NDArray[np.float64]
@@ -284,12 +285,12 @@ class SpinController:
         ki = np.array([c.pos_ki, c.pos_ki, c.alt_ki])
         # integrate only while not saturated far away (and not while a planned spin-up is flown)
         if not self._flying_plan():
-            self._int_pos += np.clip(err, -1.0, 1.0) * dt
+            self._int_pos += clip(err, -1.0, 1.0) * dt
         if sp.landing:
             # keep the thrust bias learned in the hover (model error) and integrate the sink-rate
             # error instead of the (undefined) altitude error: a PI velocity loop
-            self._int_pos[2] += float(np.clip(v_ref[2] - vel[2], -1.0, 1.0)) * dt
-        self._int_pos = np.clip(self._int_pos, -2.0, 2.0)
+            self._int_pos[2] += clamp(v_ref[2] - vel[2], -1.0, 1.0) * dt
+        self._int_pos = clip(self._int_pos, -2.0, 2.0)
         if sp.landing:
             kpz_vel = c.alt_kd  # velocity loop gain when only z velocity is controlled
             acc = kp * err + kd * (v_ref - vel) + ki * self._int_pos
@@ -297,13 +298,13 @@ class SpinController:
         else:
             acc = kp * err + kd * (v_ref - vel) + ki * self._int_pos
         ah = acc[:2] * self._tilt_scale
-        nh = float(np.linalg.norm(ah))
+        nh = norm(ah)
         a_h_max = self._a_h_max
         if self.spinup_plan is not None and self._plan_k < self.spinup_plan.frames + c.plan_post_s / c.dt_s:
             a_h_max = min(a_h_max, c.plan_post_acc_h_m_s2)
         if nh > a_h_max:
             ah = ah * (a_h_max / nh)
-        az = float(np.clip(acc[2], -c.acc_z_max_m_s2, c.acc_z_max_m_s2))
+        az = clamp(acc[2], -c.acc_z_max_m_s2, c.acc_z_max_m_s2)
         f = self.model.mass_kg * np.array([ah[0], ah[1], az - GRAVITY_M_S2])  # thrust force needed (NED)
         if self._mode == "descent":
             f = np.array([0.0, 0.0, -1.0])
@@ -315,7 +316,7 @@ class SpinController:
         if horiz > max_tan * up:
             f[0] *= max_tan * up / horiz
             f[1] *= max_tan * up / horiz
-        d = f / np.linalg.norm(f)
+        d = f / norm(f)
         thrust_along = self.model.mass_kg * (GRAVITY_M_S2 - az) / max(-d[2], 1e-3)
         return d, thrust_along
 
@@ -335,7 +336,7 @@ class SpinController:
         # total rotor force wanted: the thrust along n_bar divided by its projection
         f_sum_des = thrust_along / max(-self._n_bar[2], 1e-3)
         # tilt compensation: only the part of the thrust along d lifts while the axis is off
-        cos_err = float(np.clip((R @ self._n_bar) @ d, 0.5, 1.0))
+        cos_err = clamp((R @ self._n_bar) @ d, 0.5, 1.0)
         f_sum_des /= cos_err
         if self._mode == "descent":
             f_sum_des = float(np.sum(self._f_bar))
@@ -373,8 +374,8 @@ class SpinController:
             self._plan_k += 1  # counts the post-plan frames (tilt ramp, acceleration limit)
         u_top = self._spinup_u_max(omega)  # None: the MPC's own limits
         sol = self.mpc.solve(x_aug, self._u_prev, u_top)
-        u = np.clip(sol.u_now, self._u_min, self._u_max if u_top is None else u_top)
-        if not np.all(np.isfinite(u)):
+        u = clip(sol.u_now, self._u_min, self._u_max if u_top is None else u_top)
+        if not np.isfinite(u).all():
             u = self._u_prev.copy()
         self._u_prev = u
         f_cmd = self._f_bar + u
@@ -516,9 +517,9 @@ class SpinController:
         assert p is not None
         k = self._plan_k
         f = p.forces_n[k] - p.gains[k] @ (self._plan_x(state, R) - p.states[k])
-        if not np.all(np.isfinite(f)):
+        if not np.isfinite(f).all():
             f = p.forces_n[k].copy()
-        return np.clip(f, self.model.rotor_force_min_n, self.model.rotor_force_max_n)
+        return clip(f, self.model.rotor_force_min_n, self.model.rotor_force_max_n)
 
     def _spinup_u_max(self, omega: Array) -> Array | None:
         """Upper force-deviation limits [N] for this step (None: the usual ones): while the spin is below
@@ -608,10 +609,10 @@ class SpinController:
         tol = 1e-6 * v.rotor_speed_max_rad_s
         ctrl = speeds[list(self.controlled)]
         viol = viol or bool(
-            np.any(ctrl > v.rotor_speed_max_rad_s + tol) or np.any(ctrl < v.rotor_speed_min_rad_s - tol)
+            (ctrl > v.rotor_speed_max_rad_s + tol).any() or (ctrl < v.rotor_speed_min_rad_s - tol).any()
         )
         n_world = R @ self._n_bar
-        err = math.degrees(math.acos(float(np.clip(n_world @ d, -1.0, 1.0))))
+        err = math.degrees(math.acos(clamp(n_world @ d, -1.0, 1.0)))
         return SpinOutput(
             speed_cmd_rad_s=tuple(float(s) for s in speeds),
             forces_n=tuple(float(x) for x in forces),
