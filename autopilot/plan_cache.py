@@ -17,9 +17,11 @@ the planner's kernels are compiled, several times that under load or cold). File
 
        python -m autopilot.plan_cache --package
 
-   (reproducible: the planner is deterministic; it says how long it took), and a unit test
-   checks that they match the code (a change to the planner, the spin controller, the nominal
-   controller that rehearses the loss or the defaults makes them stale: run it again).
+   (reproducible: the planner is deterministic and runs on one BLAS thread, as in the processes;
+   it says how long it took), and a unit test checks that they match the code: a change to the
+   planner's code (``spinup_plan.py``) or to anything in the key (the equilibrium's axis, the
+   nominal controller that rehearses the loss, the defaults) makes them stale: run it again.
+   Other edits of the spin controller do not.
 
 A file that cannot be read (truncated, another format) is ignored and the plan computed again; a
 directory that cannot be written only costs the saving.
@@ -42,12 +44,13 @@ from pathlib import Path
 
 import numpy as np
 
-from autopilot.ftc import spin_controller, spinup_plan
+from autopilot.ftc import spinup_plan
 from autopilot.ftc.spinup_plan import SpinupPlan
 
-_CODE = hashlib.sha256(
-    Path(spinup_plan.__file__).read_bytes() + Path(spin_controller.__file__).read_bytes()
-).hexdigest()
+# a plan is a function of its key (the spin controller's ``_plan_key``: model, loss, settings,
+# the planner's inputs, the start) and of the planner's code: a file is named by both, so an edit
+# of the planner makes the stored plans unreachable (and the shipped-plans test fail)
+_CODE = hashlib.sha256(Path(spinup_plan.__file__).read_bytes()).hexdigest()
 
 
 PACKAGE_DIR = Path(__file__).resolve().parent / "ftc" / "plans"

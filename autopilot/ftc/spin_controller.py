@@ -356,11 +356,12 @@ class SpinController:
         df = xm[-len(self._f_bar) :]
         if self._x_prev is None:
             self._x_prev = xm.copy()
-        y_err = np.array([nu[0], nu[1], float(np.sum(df)) - (f_sum_des - float(np.sum(self._f_bar)))])
+        y_err = np.array([nu[0], nu[1], float(df.sum()) - (f_sum_des - float(self._f_bar.sum()))])
         x_aug = np.concatenate([xm - self._x_prev, y_err])
         self._x_prev = xm
         frac = abs(float(omega[2]) / self._omega_bar[2]) if abs(self._omega_bar[2]) > 1e-6 else 1.0
-        self._active = int(np.argmin([abs(frac - f) for f in self._sched]))
+        sched = self._sched  # the first of the nearest scheduled spin fractions (as np.argmin)
+        self._active = min(range(len(sched)), key=lambda i: abs(frac - sched[i]))
         self.mpc = self._mpcs[self._active]
         if self._flying_plan():
             f_cmd = self._plan_command(state, R)
@@ -391,8 +392,14 @@ class SpinController:
 
     # ---- planned spin-up ----------------------------------------------------------------------
     def _plan_key(self) -> tuple[object, ...]:
+        """What the plan is a function of besides its start and the planner's code: the model,
+        the loss, the settings and every input :meth:`_make_planner` gives the planner (so a
+        change elsewhere, e.g. in the equilibrium's axis, makes another key)."""
         c = self.config
-        return (self.model, self.failed, c.rho, c.max_force_fraction, c.dt_s, c.plan, c.plan_delay_s)
+        return (
+            self.model, self.failed, c.rho, c.max_force_fraction, c.dt_s, c.plan, c.plan_delay_s,
+            self.controlled, tuple(self._n_bar.tolist()), self._tau_m, self._opposite,
+        )  # fmt: skip
 
     def prepare(
         self,
@@ -614,8 +621,8 @@ class SpinController:
         n_world = R @ self._n_bar
         err = math.degrees(math.acos(clamp(n_world @ d, -1.0, 1.0)))
         return SpinOutput(
-            speed_cmd_rad_s=tuple(float(s) for s in speeds),
-            forces_n=tuple(float(x) for x in forces),
+            speed_cmd_rad_s=tuple(speeds.tolist()),
+            forces_n=tuple(forces.tolist()),
             n_des_world=(float(d[0]), float(d[1]), float(d[2])),
             solve_time_s=solve_s,
             qp_status=status,
