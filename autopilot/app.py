@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import resource
 import signal
 import sys
 import time
@@ -32,7 +33,14 @@ from pathlib import Path
 from types import FrameType
 
 from autopilot.core import Autopilot
-from autopilot.frame_budget import SPIN_CONTROLLERS, FrameBudget, phase_of
+from autopilot.frame_budget import (
+    PROFILE_STAGES,
+    SPIN_CONTROLLERS,
+    FrameBudget,
+    FrameProfiler,
+    NullProfiler,
+    phase_of,
+)
 from autopilot.gcs_link import GcsLink, LinkEvent
 from autopilot.interfaces import AckResult, Severity, StatusText, VehicleSnapshot
 from autopilot.mavlink_mission import mission_current_msg, mission_item_reached_msg
@@ -125,6 +133,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "link counters) here on stop",
     )
     ap.add_argument("--quiet", action="store_true", help="no status texts on stdout (the exit summary line stays)")
+    ap.add_argument(
+        "--profile-frames",
+        type=Path,
+        default=None,
+        metavar="FILE.json",
+        help="debugging: time every stage of each frame's loop (thread CPU and wall) and write the slowest "
+        "frames with their breakdown here at exit (every frame's record to FILE.json.csv); off by default",
+    )
     return ap.parse_args(argv)
 
 
@@ -154,6 +170,12 @@ def signing_state(key_file: Path | None, param_file: Path | None) -> SigningStat
     if default.exists():
         return SigningState.from_file(default)
     return SigningState(None, default)
+
+
+def _thread_sys_faults() -> tuple[float, int]:
+    """This thread's kernel CPU time [s] and minor page faults so far (the frame profiler's)."""
+    r = resource.getrusage(resource.RUSAGE_THREAD)
+    return r.ru_stime, r.ru_minflt
 
 
 class _LazySnapshot:
@@ -252,6 +274,12 @@ class AutopilotProcess:
         # process waited for a core (on a busy machine wall and CPU time part)
         self.cpu_budget = FrameBudget(time.thread_time)
         self.gc_pacer = GcPacer()
+        self.profile_file: Path | None = getattr(args, "profile_frames", None)
+        self.profiler: FrameProfiler | NullProfiler = (
+            NullProfiler()
+            if self.profile_file is None
+            else FrameProfiler(time.thread_time, time.perf_counter, _thread_sys_faults)
+        )
         self._switch_us: int | None = None  # simulated time of the switch to a spin controller
         self._reached_resend: tuple[int, int, int] | None = None  # (seq, resends left, next time [us])
 
@@ -397,18 +425,25 @@ class AutopilotProcess:
         frames = 0
         last_act: ActuatorCommand | None = None
         last_ulog_flush = 0.0
+        mark = self.profiler.mark  # a no-op unless --profile-frames
+        self.profiler.start()
+        P_GC, P_FLUSH, P_WAIT, P_POLL, P_FWD, P_READ, P_CORE = range(7)  # PROFILE_STAGES
+        P_SEND, P_ACCOUNT, P_TEXTS, P_ULOG, P_MISSION, P_STREAMS = range(7, len(PROFILE_STAGES))
         while self.running:
             # the previous frame's answer is out (the simulator steps now): the collector's turn
-            self.gc_pacer.idle()
+            self.profiler.note(self.gc_pacer.idle())
+            mark(P_GC)
             wall = time.monotonic()
             if wall - last_ulog_flush >= 1.0:  # the log reaches the file at least once a wall second
                 self.ulog.flush()
                 last_ulog_flush = wall
+                mark(P_FLUSH)
             if frames == 0 and wall - last_hello > 0.2:
                 sim.hello()
                 last_hello = wall
             links_due = wall - last_link_poll >= LINK_MIN_POLL_S
             readable = sim.wait_readable(0.05 if links_due else LINK_MIN_POLL_S, others if links_due else [])
+            mark(P_WAIT)
             wall = time.monotonic()
             # a link is read when select() says it has data; every LINK_HOUSEKEEPING_S of wall
             # time all are polled anyway (expiry of clients / pending commands, parameter pump)
@@ -419,9 +454,11 @@ class AutopilotProcess:
                 if housekeeping or any(fd in readable for fd in fds):
                     link.poll(wall)
                     last_link_poll = wall
+            mark(P_POLL)
             # forwarded commands go out as soon as they are accepted (also while the simulator holds
             # its clock), so that the simulator applies them before it steps the next frame
             self._forward_sim_requests()
+            mark(P_FWD)
             if sim_fd not in readable:
                 if frames and wall - last_frame_wall > SENSOR_TIMEOUT_S and wall >= next_timeout_report:
                     self._sensor_timeout(True, wall - last_frame_wall)  # then every second while it lasts
@@ -432,6 +469,7 @@ class AutopilotProcess:
                 continue
             frame = sim.read()
             self._complete_sim_acks(sim.take_acks())
+            mark(P_READ)
             if sim.held:  # a held clock (the simulator's test control) is not a sensor timeout
                 last_frame_wall = wall
             if frame is None:
@@ -454,22 +492,31 @@ class AutopilotProcess:
                 next_timeout_report = 0.0
             last_frame_wall = wall
             frames += 1
+            mark(P_READ)
             act = core.on_frame(frame.imu, frame.gps, frame.truth, frame.battery, frame.esc)
+            mark(P_CORE)
             last_act = act
             sim.send_actuators(act)
-            self._account(frame.imu.time_us)
+            mark(P_SEND)
+            phase = self._account(frame.imu.time_us)
             self._forward_sim_requests()
             if frame.truth is not None:
                 for link in self.links:
                     link.set_ground_truth(frame.truth)
             self._link_loss(wall)
+            mark(P_ACCOUNT)
             for st in core.drain_texts():
                 self._broadcast(st)
+            mark(P_TEXTS)
             self.ulog.on_frame(core, frame.imu)
+            mark(P_ULOG)
             self._mission_events(frame.imu.time_us)
+            mark(P_MISSION)
             snapshot = _LazySnapshot(core)
             for link in self.links:
                 link.service(snapshot, frame.imu.time_us)
+            mark(P_STREAMS)
+            self.profiler.frame(frame.imu.time_us, phase)
 
     def _forward_sim_requests(self) -> None:
         """Send the commands the core queued for the simulator (acked when the simulator answers)."""
@@ -487,8 +534,9 @@ class AutopilotProcess:
                 for link in self.links:
                     link.complete_command(command, AckResult(result))
 
-    def _account(self, time_us: int) -> None:
-        """The frame's answer is sent: account its compute, report a closed window, warn."""
+    def _account(self, time_us: int) -> str:
+        """The frame's answer is sent: account its compute, report a closed window, warn;
+        returns the frame's flight phase."""
         core = self.core
         if self._switch_us is None and core.controller in SPIN_CONTROLLERS:
             self._switch_us = time_us
@@ -503,6 +551,7 @@ class AutopilotProcess:
                 link.send_named_float("FRAME_MAX", res.window.frame_max_ms, time_us)
         if res.warning is not None:
             self._broadcast(StatusText(time_us, Severity.WARNING, res.warning))
+        return phase
 
     def summary(self) -> dict[str, object]:
         """The exit summary: the frame budget and the simulator link's counters."""
@@ -614,6 +663,12 @@ def main(argv: list[str] | None = None) -> int:
             args.summary_out.write_text(json.dumps(proc.summary(), indent=2))
         except OSError as e:
             print(f"autopilot: cannot write the summary {args.summary_out}: {e}", file=sys.stderr, flush=True)
+    if isinstance(proc.profiler, FrameProfiler) and proc.profile_file is not None:
+        try:
+            proc.profile_file.write_text(json.dumps(proc.profiler.report(), indent=1))
+            proc.profiler.write_csv(str(proc.profile_file) + ".csv")
+        except OSError as e:
+            print(f"autopilot: cannot write the frame profile {proc.profile_file}: {e}", file=sys.stderr, flush=True)
     if not args.quiet:
         print(f"autopilot: stopped ({proc.stop_reason or 'done'})", flush=True)
     return 0

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -276,3 +277,198 @@ class FrameBudget:
             f"{self.budget_s * 1e3:g} ms; compute p50 {p.p50_ms:.3f} ms, p99 {p.p99_ms:.3f} ms, "
             f"p99.9 {p.p999_ms:.3f} ms, max {p.max_ms:.3f} ms{at}"
         )
+
+
+# --------------------------------------------------------------------------- frame profiler
+# the stages of the process's loop (autopilot/app.py), in the order a frame meets them
+PROFILE_STAGES = (
+    "gc",  # the collector's pass between frames (ftc_common/gc_pacing.py)
+    "ulog_flush",  # the ULog's once-a-wall-second write
+    "wait",  # select() on the sockets (idle: wall time only, next to no CPU)
+    "link_poll",  # GCS/API datagrams read and handled (parameters, commands, missions)
+    "forward",  # commands forwarded to the simulator
+    "read",  # the HIL frame read and decoded (queued frames merged)
+    "core",  # Autopilot.on_frame: estimator, commander, controllers, detectors
+    "send",  # HIL_ACTUATOR_CONTROLS encoded and sent (the frame budget ends here)
+    "account",  # the frame budget's accounting, FRAME_MAX
+    "texts",  # STATUSTEXTs broadcast
+    "ulog",  # the ULog's per-frame record (open at arming, close at disarming)
+    "mission",  # mission events
+    "streams",  # telemetry streams to the GCS/API clients
+)
+IN_FRAME_STAGES = ("read", "core", "send")  # what the frame budget measures
+_HEAD = 5  # a profile record's leading values: time, phase, note, kernel CPU, minor faults
+
+
+class NullProfiler:
+    """The profiler when profiling is off: every call does nothing."""
+
+    enabled = False
+
+    def start(self) -> None:
+        """Nothing (see :meth:`FrameProfiler.start`)."""
+
+    def mark(self, stage: int) -> None:
+        """Nothing (see :meth:`FrameProfiler.mark`)."""
+
+    def note(self, value: float) -> None:
+        """Nothing (see :meth:`FrameProfiler.note`)."""
+
+    def frame(self, time_us: int, phase: str) -> None:
+        """Nothing (see :meth:`FrameProfiler.frame`)."""
+
+
+class FrameProfiler:
+    """Where each frame's time goes in the process, stage by stage (a debugging aid: the edge
+    enables it with ``python -m autopilot --profile-frames FILE``; off by default).
+
+    The loop calls :meth:`mark` with a stage's index (:data:`PROFILE_STAGES`) when that stage
+    ends: the time since the previous mark is the stage's. :meth:`frame` closes one frame's record:
+    everything since the previous record (the idle iterations of the loop before the frame was
+    read, the frame itself, its work after the answer was sent). Both clocks are injected
+    (seconds): ``cpu_clock`` the thread's CPU time (``time.thread_time``), ``wall_clock`` a
+    monotonic wall clock; ``sys_faults`` (optional) the thread's kernel CPU time [s] and minor
+    page faults so far (``getrusage(RUSAGE_THREAD)``), read once per record: which part of a
+    slow record the kernel spent (system calls, page faults). :meth:`note` keeps one number with
+    the record (the loop notes the generation the collector's pass collected, -1 none). The
+    records go to a flat ``array.array`` of doubles (31 per frame; not a container the cyclic
+    collector tracks, so profiling does not make its passes longer); :meth:`report` names the
+    slowest frames with their breakdown."""
+
+    enabled = True
+
+    def __init__(
+        self,
+        cpu_clock: Callable[[], float],
+        wall_clock: Callable[[], float],
+        sys_faults: Callable[[], tuple[float, int]] | None = None,
+    ) -> None:
+        self.cpu_clock = cpu_clock
+        self.wall_clock = wall_clock
+        self.sys_faults = sys_faults
+        n = len(PROFILE_STAGES)
+        self._n = n
+        # time [us], phase index, note, kernel CPU [s], minor faults, cpu x n, wall x n
+        self._cur = array("d", [0.0] * (2 * n + _HEAD))
+        self._cur[2] = -1.0
+        self.rows = array("d")
+        self._last_cpu = cpu_clock()
+        self._last_wall = wall_clock()
+        self._last_sys = sys_faults() if sys_faults is not None else (0.0, 0)
+
+    def start(self) -> None:
+        """Forget the time since the last mark (the loop starts now)."""
+        self._last_cpu = self.cpu_clock()
+        self._last_wall = self.wall_clock()
+        if self.sys_faults is not None:
+            self._last_sys = self.sys_faults()
+
+    def mark(self, stage: int) -> None:
+        """Stage ``stage`` ends now: the time since the previous mark is added to it."""
+        c = self.cpu_clock()
+        w = self.wall_clock()
+        cur = self._cur
+        cur[_HEAD + stage] += c - self._last_cpu
+        cur[_HEAD + self._n + stage] += w - self._last_wall
+        self._last_cpu = c
+        self._last_wall = w
+
+    def note(self, value: float) -> None:
+        """Keep ``value`` with the current record (the largest noted since the previous one)."""
+        if value > self._cur[2]:
+            self._cur[2] = value
+
+    def frame(self, time_us: int, phase: str) -> None:
+        """Close the record of the frame of simulated time ``time_us`` (flown in ``phase``)."""
+        cur = self._cur
+        cur[0] = time_us
+        cur[1] = PHASES.index(phase) if phase in PHASES else -1
+        if self.sys_faults is not None:
+            st, flt = self.sys_faults()
+            cur[3] = st - self._last_sys[0]
+            cur[4] = flt - self._last_sys[1]
+            self._last_sys = (st, flt)
+        self.rows.extend(cur)
+        for k in range(len(cur)):
+            cur[k] = 0.0
+        cur[2] = -1.0
+
+    @property
+    def frames(self) -> int:
+        return len(self.rows) // (2 * self._n + _HEAD)
+
+    def _table(self) -> np.ndarray:
+        return np.frombuffer(self.rows, dtype=np.float64).reshape(-1, 2 * self._n + _HEAD)
+
+    def report(self, slowest: int = 20) -> dict[str, Any]:
+        """JSON-ready: per stage the total, p99.9 and max [ms] (CPU and wall); the slowest frames
+        by in-frame CPU time (read + core + send), by in-frame wall time, by busy loop time (every
+        stage but ``wait``: what delays the next frame's read) and by busy loop CPU time, each
+        with its breakdown and the note (``gc_gen``)."""
+        out: dict[str, Any] = {"frames": self.frames, "stages": list(PROFILE_STAGES)}
+        if not self.frames:
+            return out
+        tab = self._table()
+        n = self._n
+        cpu = tab[:, _HEAD : _HEAD + n] * 1e3
+        wall = tab[:, _HEAD + n :] * 1e3
+        in_idx = [PROFILE_STAGES.index(s) for s in IN_FRAME_STAGES]
+        busy_idx = [i for i, s in enumerate(PROFILE_STAGES) if s != "wait"]
+        stages: dict[str, Any] = {}
+        for i, s in enumerate(PROFILE_STAGES):
+            stages[s] = {
+                "cpu_total_ms": float(cpu[:, i].sum()),
+                "cpu_p999_ms": float(np.quantile(cpu[:, i], 0.999)),
+                "cpu_max_ms": float(cpu[:, i].max()),
+                "wall_total_ms": float(wall[:, i].sum()),
+                "wall_p999_ms": float(np.quantile(wall[:, i], 0.999)),
+                "wall_max_ms": float(wall[:, i].max()),
+            }
+        out["stage_totals"] = stages
+
+        def rows(key: np.ndarray) -> list[dict[str, Any]]:
+            res = []
+            for k in np.argsort(-key, kind="stable")[:slowest]:
+                ph = int(tab[k, 1])
+                res.append(
+                    {
+                        "time_s": float(tab[k, 0]) * 1e-6,
+                        "phase": PHASES[ph] if ph >= 0 else "?",
+                        "gc_gen": int(tab[k, 2]),
+                        "kernel_cpu_ms": float(tab[k, 3]) * 1e3,
+                        "minor_faults": int(tab[k, 4]),
+                        "in_frame_cpu_ms": float(cpu[k, in_idx].sum()),
+                        "in_frame_wall_ms": float(wall[k, in_idx].sum()),
+                        "busy_wall_ms": float(wall[k, busy_idx].sum()),
+                        "busy_cpu_ms": float(cpu[k, busy_idx].sum()),
+                        "cpu_ms": {
+                            s: round(float(cpu[k, i]), 4) for i, s in enumerate(PROFILE_STAGES) if cpu[k, i] > 0.01
+                        },
+                        "wall_ms": {
+                            s: round(float(wall[k, i]), 4) for i, s in enumerate(PROFILE_STAGES) if wall[k, i] > 0.01
+                        },
+                    }
+                )
+            return res
+
+        out["slowest_in_frame_cpu"] = rows(cpu[:, in_idx].sum(axis=1))
+        out["slowest_in_frame_wall"] = rows(wall[:, in_idx].sum(axis=1))
+        out["slowest_busy_wall"] = rows(wall[:, busy_idx].sum(axis=1))
+        out["slowest_busy_cpu"] = rows(cpu[:, busy_idx].sum(axis=1))
+        return out
+
+    def write_csv(self, path: str) -> None:
+        """Every frame's record: time, phase, the note, then per stage CPU and wall [ms]."""
+        tab = self._table()
+        n = self._n
+        with open(path, "w") as f:
+            head = ["time_s", "phase", "gc_gen", "kernel_cpu_ms", "minor_faults"]
+            head += [f"{s}_cpu_ms" for s in PROFILE_STAGES]
+            head += [f"{s}_wall_ms" for s in PROFILE_STAGES]
+            f.write(",".join(head) + "\n")
+            for r in tab:
+                ph = int(r[1])
+                vals = [f"{r[0] * 1e-6:.6f}", PHASES[ph] if ph >= 0 else "?", str(int(r[2]))]
+                vals += [f"{r[3] * 1e3:.4f}", str(int(r[4]))]
+                vals += [f"{x * 1e3:.4f}" for x in r[_HEAD : _HEAD + 2 * n]]
+                f.write(",".join(vals) + "\n")

@@ -43,14 +43,28 @@ FLIGHTS = {
 }
 
 
-def fly(flight: str, mode: str, seed: int, speed: float, sets: tuple[str, ...], workdir: Path) -> dict[str, Any]:
-    """One flight; returns the autopilot's and the simulator's summaries and the wall time."""
+def fly(
+    flight: str,
+    mode: str,
+    seed: int,
+    speed: float,
+    sets: tuple[str, ...],
+    workdir: Path,
+    profile_dir: Path | None = None,
+) -> dict[str, Any]:
+    """One flight; returns the autopilot's and the simulator's summaries and the wall time
+    (``profile_dir``: the autopilot's ``--profile-frames`` file goes there, and its report into
+    the result as ``profile``)."""
     fault, extra = FLIGHTS[flight]
     ap_json = workdir / f"ap_{flight}_{mode}_{seed}.json"
     sim_args: tuple[str, ...] = ("--fault", f"{fault},t={FAULT_T_S}", *extra)
     if mode == "free":
         sim_args = ("--lockstep", "off", *sim_args)
     ap_args: tuple[str, ...] = ("--summary-out", str(ap_json))
+    prof_json = None
+    if profile_dir is not None:
+        prof_json = profile_dir / f"profile_{flight}_{mode}_{seed}.json"
+        ap_args += ("--profile-frames", str(prof_json))
     for s in sets:
         ap_args += ("--set", s)
     t0 = time.monotonic()
@@ -76,7 +90,38 @@ def fly(flight: str, mode: str, seed: int, speed: float, sets: tuple[str, ...], 
         ap = json.loads(ap_json.read_text())
     except (OSError, ValueError):
         ap = {}
-    return {"ap": ap, "sim": sim, "wall_s": wall}
+    prof: dict[str, Any] = {}
+    if prof_json is not None:
+        try:
+            prof = json.loads(prof_json.read_text())
+        except (OSError, ValueError):
+            prof = {}
+    return {"ap": ap, "sim": sim, "wall_s": wall, "profile": prof}
+
+
+def _breakdown(d: dict[str, float]) -> str:
+    return " ".join(f"{k} {v:.2f}" for k, v in sorted(d.items(), key=lambda kv: -kv[1]))
+
+
+def profile_lines(tag: str, prof: dict[str, Any], n: int = 3) -> list[str]:
+    """The slowest frames of a profiled flight with their stage breakdown [ms]."""
+    out = []
+    for key, what in (
+        ("slowest_in_frame_cpu", "in-frame CPU"),
+        ("slowest_in_frame_wall", "in-frame wall"),
+        ("slowest_busy_wall", "busy loop wall"),
+        ("slowest_busy_cpu", "busy loop CPU"),
+    ):
+        for r in prof.get(key, [])[:n]:
+            out.append(
+                f"{tag}: {what}: t{r['time_s'] - FAULT_T_S:+.3f} s ({r['phase']}): in-frame CPU "
+                f"{r['in_frame_cpu_ms']:.2f}, wall {r['in_frame_wall_ms']:.2f}, "
+                f"busy CPU {r.get('busy_cpu_ms', 0):.2f}, "
+                f"wall {r['busy_wall_ms']:.2f}, gc gen {r.get('gc_gen', '-')}, kernel CPU "
+                f"{r.get('kernel_cpu_ms', 0):.2f}, faults {r.get('minor_faults', 0)}; "
+                f"CPU: {_breakdown(r['cpu_ms'])}; wall: {_breakdown(r['wall_ms'])}"
+            )
+    return out
 
 
 def _f(x: object, nd: int = 3) -> str:
@@ -92,7 +137,16 @@ def main() -> None:
     ap.add_argument("--modes", default="lockstep,free", help="comma list of lockstep, free")
     ap.add_argument("--flights", default="partial,complete", help="comma list of partial, complete")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=V", help="autopilot parameter (repeatable)")
+    ap.add_argument(
+        "--profile",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run the autopilot with --profile-frames into DIR and print the slowest frames' stage breakdown",
+    )
     args = ap.parse_args()
+    if args.profile is not None:
+        args.profile.mkdir(parents=True, exist_ok=True)
     modes = [m for m in args.modes.split(",") if m]
     flights = [f for f in args.flights.split(",") if f]
     bad = [m for m in modes if m not in ("lockstep", "free")] + [f for f in flights if f not in FLIGHTS]
@@ -106,7 +160,7 @@ def main() -> None:
             for flight in flights:
                 for seed in range(1, args.seeds + 1):
                     try:
-                        r = fly(flight, mode, seed, args.speed, tuple(args.set), Path(tmp))
+                        r = fly(flight, mode, seed, args.speed, tuple(args.set), Path(tmp), args.profile)
                     except AssertionError as e:  # e.g. a takeoff that timed out: say so, go on
                         extras.append(f"{mode:8s} {flight:8s} seed {seed}: flight failed: {e}")
                         continue
@@ -139,6 +193,7 @@ def main() -> None:
                         )
                     line += f"; crashed {r['sim'].get('crashed', '-')}"
                     extras.append(line)
+                    extras += profile_lines(f"{mode:8s} {flight:8s} seed {seed}", r["profile"])
 
     print(f"\nFrame compute [ms] vs the 4 ms budget (free-running at --speed {args.speed:g}; set {args.set or '-'})\n")
     print("wall: the frame's wall time (what the vehicle sees); CPU: the autopilot thread's CPU time in it")

@@ -145,3 +145,76 @@ def test_sys_status_carries_the_load_from_the_link_context() -> None:
     assert m.get_type() == "SYS_STATUS" and m.load == 637
     (m,) = STREAMS[1].build(snap, dataclasses.replace(ctx, load_permille=5000))
     assert m.load == 1000  # MAVLink's range: all of the time (FRAME_MAX tells how much over)
+
+
+# --------------------------------------------------------------------------- the frame profiler
+
+
+def test_profiler_attributes_each_stage_its_time_and_names_the_slowest_frame() -> None:
+    from autopilot.frame_budget import PROFILE_STAGES, FrameProfiler
+
+    cpu, wall = FakeClock(), FakeClock()
+    faults = [0.0, 0]
+
+    def sys_faults() -> tuple[float, int]:
+        return faults[0], int(faults[1])
+
+    prof = FrameProfiler(cpu, wall, sys_faults)
+    prof.start()
+    st = {s: i for i, s in enumerate(PROFILE_STAGES)}
+    plan = [  # per frame: (stage, cpu s, wall s)
+        [("wait", 0.0, 0.003), ("read", 0.0001, 0.0001), ("core", 0.0005, 0.0006), ("send", 0.00005, 0.00005)],
+        [("gc", 0.004, 0.004), ("wait", 0.0, 0.001), ("read", 0.0001, 0.0001), ("core", 0.0006, 0.0007)],
+        [("read", 0.0001, 0.0001), ("core", 0.0004, 0.0004), ("send", 0.012, 0.012), ("streams", 0.002, 0.002)],
+    ]
+    for k, frame in enumerate(plan):
+        for stage, c, w in frame:
+            cpu.t += c
+            wall.t += w
+            prof.mark(st[stage])
+        if k == 1:
+            prof.note(2)  # a generation-2 pass
+        faults[0] += 0.010 if k == 2 else 0.0
+        faults[1] += 3
+        prof.frame(4000 * (k + 1), PH_LANDING if k == 2 else PH_NOMINAL)
+    assert prof.frames == 3
+    rep = prof.report(slowest=3)
+    worst = rep["slowest_in_frame_cpu"][0]
+    assert worst["time_s"] == pytest.approx(0.012)
+    assert worst["phase"] == PH_LANDING
+    assert worst["in_frame_cpu_ms"] == pytest.approx(0.1 + 0.4 + 12.0)
+    assert worst["cpu_ms"]["send"] == pytest.approx(12.0)
+    assert worst["kernel_cpu_ms"] == pytest.approx(10.0)
+    assert worst["minor_faults"] == 3
+    assert worst["gc_gen"] == -1
+    busy = rep["slowest_busy_cpu"]
+    assert busy[0]["time_s"] == pytest.approx(0.012)
+    second = busy[1]  # the frame after the collector's pass: the pass counts as busy, not in-frame
+    assert second["gc_gen"] == 2
+    assert second["busy_cpu_ms"] == pytest.approx(4.0 + 0.1 + 0.6)
+    assert second["in_frame_cpu_ms"] == pytest.approx(0.7)
+    # waiting is idle: not busy wall time
+    assert rep["slowest_busy_wall"][-1]["busy_wall_ms"] == pytest.approx(0.1 + 0.6 + 0.05)
+    assert rep["stage_totals"]["wait"]["wall_total_ms"] == pytest.approx(4.0)
+    assert rep["stage_totals"]["send"]["cpu_max_ms"] == pytest.approx(12.0)
+
+
+def test_profiler_csv_has_one_row_per_frame(tmp_path) -> None:
+    from autopilot.frame_budget import PROFILE_STAGES, FrameProfiler
+
+    cpu, wall = FakeClock(), FakeClock()
+    prof = FrameProfiler(cpu, wall)
+    for k in range(4):
+        cpu.t += 0.001 * (k + 1)
+        wall.t += 0.001 * (k + 1)
+        prof.mark(PROFILE_STAGES.index("core"))
+        prof.frame(4000 * k, PH_NOMINAL)
+    path = tmp_path / "p.csv"
+    prof.write_csv(str(path))
+    lines = path.read_text().splitlines()
+    assert len(lines) == 5
+    head = lines[0].split(",")
+    row = dict(zip(head, lines[4].split(","), strict=True))
+    assert float(row["core_cpu_ms"]) == pytest.approx(4.0)
+    assert float(row["time_s"]) == pytest.approx(0.012)
+    assert row["phase"] == PH_NOMINAL
