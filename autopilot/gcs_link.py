@@ -246,6 +246,28 @@ def _msg_name(v: Any) -> str:
     return str(v).split("\x00", 1)[0]
 
 
+STREAM_FRAME_US = 4000  # the simulator's frame (250 Hz): stream phases are whole frames apart
+_STREAM_SLOT = {msg_id: i for i, msg_id in enumerate(streams.STREAMS)}
+LINK_PHASE_FRAMES = 2  # the API link's streams two frames after the GCS link's
+
+
+def stream_phase_us(msg_id: int, interval_us: int, link_id: int = 0) -> int:
+    """When in its interval a stream is sent [simulated us, 0 <= phase < interval]: stream i of
+    :data:`streams.STREAMS` i frames after the whole interval, each link ``LINK_PHASE_FRAMES``
+    further on. Had every stream the same phase, the frame where the 1 Hz, 5 Hz and 10 Hz
+    streams fall together would build and send 22+ messages per link after its answer (2-3.5 ms of
+    CPU), and at 250 Hz free-running the next frame's answer missed its frame every 0.2 s."""
+    if interval_us <= 0:
+        return 0
+    slot = _STREAM_SLOT.get(msg_id, 0) + LINK_PHASE_FRAMES * link_id
+    return (slot * STREAM_FRAME_US) % interval_us
+
+
+def next_on_grid(time_us: int, interval_us: int, phase_us: int) -> int:
+    """The first time after ``time_us`` that is ``phase_us`` past a whole ``interval_us``."""
+    return time_us + interval_us - (time_us - phase_us) % interval_us
+
+
 class GcsLink:
     """A PX4-like MAVLink instance on one UDP socket (see module docstring).
 
@@ -547,7 +569,9 @@ class GcsLink:
                     next_any = min(next_any, due)
                     continue
                 if due is None or time_us - due >= interval:
-                    peer.next_due_us[msg_id] = time_us + interval
+                    # on the stream's own grid (see stream_phase_us): a late or first send
+                    # re-joins it, so that the streams stay spread over the frames
+                    peer.next_due_us[msg_id] = next_on_grid(time_us, interval, self._phase_us(msg_id, interval))
                 else:
                     peer.next_due_us[msg_id] = due + interval
                 next_any = min(next_any, peer.next_due_us[msg_id])
@@ -558,6 +582,9 @@ class GcsLink:
                     self._send(m, peer, tap=first)
         self._next_any_us = next_any
         self._pump_params()
+
+    def _phase_us(self, msg_id: int, interval_us: int) -> int:
+        return stream_phase_us(msg_id, interval_us, self.link_id)
 
     def send_statustext(self, st: StatusText) -> None:
         """Send ``st`` to every peer, split into 50-character chunks if longer."""
