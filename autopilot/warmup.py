@@ -12,12 +12,15 @@ free-running simulator's clock starts with that packet).
 
 from __future__ import annotations
 
+import numpy as np
+
 from autopilot.allocation import Allocator
 from autopilot.control import euler_of, nominal_wrench
 from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
 from autopilot.core import Autopilot
 from autopilot.estimator import PositionEstimator, PositionNoise
 from autopilot.fdi import FdiConfig, RotorFaultDetector
+from autopilot.ftc.hildreth import hildreth_qp
 from autopilot.ftc.spin_controller import SpinConfig, SpinController
 from autopilot.params import ParamStore
 from ftc_common.messages import GpsFix, ImuFrame
@@ -70,3 +73,5 @@ def warm_up(model: VehicleParams) -> None:
     for k in range(WARM_FRAMES):
         st = FlightState(k * 4000, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -9.80665))
         spin.update(st, sp, 0.004)
+    # Hildreth's kernel (FTC_MPC_SOLVER 1, settable in flight): a constrained 2-variable QP
+    hildreth_qp(np.eye(2), np.array([-1.0, -1.0]), np.eye(2), np.array([0.5, 0.5]))

@@ -25,23 +25,36 @@ Array = npt.NDArray[np.float64]
 
 @numba.njit(cache=True)
 def _hildreth_iterate(H: Array, K: Array, lam: Array, max_iter: int, tol: float) -> int:
-    """In-place Gauss-Seidel iterations on ``lam``; returns the number of sweeps done."""
+    """In-place Gauss-Seidel iterations on ``lam``; returns the number of sweeps done.
+
+    ``w = H lam`` is kept up to date as the multipliers change (``H`` is symmetric: row i is
+    column i), so a coordinate costs one multiply-add when its multiplier stays where it is (at
+    zero, most of them: the inactive constraints) and one pass over ``n`` when it moves; the sums
+    ``k_i + sum_{j != i} h_ij lam_j`` are ``k_i + w_i - h_ii lam_i``, the same as recomputing them
+    (up to rounding)."""
     n = K.shape[0]
+    w = np.zeros(n)
+    for i in range(n):
+        li = lam[i]
+        if li != 0.0:
+            for j in range(n):
+                w[j] += H[i, j] * li
     for it in range(max_iter):
         num = 0.0
         den = 0.0
         for i in range(n):
-            s = K[i]
-            for j in range(n):
-                if j != i:
-                    s += H[i, j] * lam[j]
-            new = -s / H[i, i]
+            hii = H[i, i]
+            li = lam[i]
+            new = -(K[i] + w[i] - hii * li) / hii
             if new < 0.0:
                 new = 0.0
-            d = new - lam[i]
+            d = new - li
+            if d != 0.0:
+                for j in range(n):
+                    w[j] += H[i, j] * d
+                lam[i] = new
             num += d * d
             den += new * new
-            lam[i] = new
         if num <= tol * tol * (den + 1e-30):
             return it + 1
     return max_iter
