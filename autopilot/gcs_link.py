@@ -246,21 +246,24 @@ def _msg_name(v: Any) -> str:
     return str(v).split("\x00", 1)[0]
 
 
-STREAM_FRAME_US = 4000  # the simulator's frame (250 Hz): stream phases are whole frames apart
+STREAM_PHASE_UNIT_US = 20_000  # stream phases are whole multiples of this (5 frames, the 50 Hz interval)
 _STREAM_SLOT = {msg_id: i for i, msg_id in enumerate(streams.STREAMS)}
-LINK_PHASE_FRAMES = 2  # the API link's streams two frames after the GCS link's
+LINK_PHASE_SLOTS = 1  # the API link's streams one unit after the GCS link's
 
 
 def stream_phase_us(msg_id: int, interval_us: int, link_id: int = 0) -> int:
     """When in its interval a stream is sent [simulated us, 0 <= phase < interval]: stream i of
-    :data:`streams.STREAMS` i frames after the whole interval, each link ``LINK_PHASE_FRAMES``
-    further on. Had every stream the same phase, the frame where the 1 Hz, 5 Hz and 10 Hz
-    streams fall together would build and send 22+ messages per link after its answer (2-3.5 ms of
-    CPU), and at 250 Hz free-running the next frame's answer missed its frame every 0.2 s."""
+    :data:`streams.STREAMS` i units of :data:`STREAM_PHASE_UNIT_US` after the whole interval,
+    each link :data:`LINK_PHASE_SLOTS` units further on. Had every stream the same phase, the
+    frame where the 1 Hz, 5 Hz and 10 Hz streams fall together would build and send 22+
+    messages per link after its answer (2-3.5 ms of CPU), and at 250 Hz free-running the next
+    frame's answer missed its frame every 0.2 s. Phases a whole 50 Hz interval apart keep the
+    frames that send anything few (about 90 a second for both links, 70 before; each builds the
+    vehicle snapshot) and each of them small (at most 12 messages for both links, 44 before)."""
     if interval_us <= 0:
         return 0
-    slot = _STREAM_SLOT.get(msg_id, 0) + LINK_PHASE_FRAMES * link_id
-    return (slot * STREAM_FRAME_US) % interval_us
+    slot = _STREAM_SLOT.get(msg_id, 0) + LINK_PHASE_SLOTS * link_id
+    return (slot * STREAM_PHASE_UNIT_US) % interval_us
 
 
 def next_on_grid(time_us: int, interval_us: int, phase_us: int) -> int:

@@ -17,7 +17,13 @@ real-time factor) and the autopilot's skipped frames.
 
 Wall-clock figures depend on the machine and on what else runs on it.
 
-    python bench/frame_budget.py [--seeds 1] [--speed 1] [--modes lockstep,free] [--set NAME=V]
+``--profile DIR`` runs the autopilot with ``--profile-frames`` (:class:`autopilot.frame_budget.FrameProfiler`:
+the thread CPU and wall time of every stage of the loop, per frame) and prints, per flight, the
+slowest frames by in-frame CPU, in-frame wall, busy loop wall and busy loop CPU (every stage but
+the idle wait: what delays the next frame's read) with their stage breakdown; the reports and a
+CSV of every frame stay in DIR.
+
+    python bench/frame_budget.py [--seeds 1] [--speed 1] [--modes lockstep,free] [--set NAME=V] [--profile DIR]
 """
 
 from __future__ import annotations

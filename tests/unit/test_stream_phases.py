@@ -32,8 +32,8 @@ def test_phases_are_whole_frames_and_the_links_differ() -> None:
             assert 0 <= ph < iv
             if iv % STEP_US == 0:
                 assert ph % STEP_US == 0
-    att = streams.mavlink2.MAVLINK_MSG_ID_ATTITUDE
-    assert stream_phase_us(att, 20_000, 0) != stream_phase_us(att, 20_000, 1)
+    gps = streams.mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT
+    assert stream_phase_us(gps, 200_000, 0) != stream_phase_us(gps, 200_000, 1)
 
 
 def _per_frame(link_id: int, seconds: float) -> tuple[list[int], list[Counter[int]]]:
@@ -66,11 +66,13 @@ def _per_frame(link_id: int, seconds: float) -> tuple[list[int], list[Counter[in
 
 
 def test_no_frame_sends_the_streams_all_at_once_and_every_rate_is_kept() -> None:
+    both: list[int] = []
     for link_id in (0, 1):
         counts, ids = _per_frame(link_id, 3.0)
+        both = [a + b for a, b in zip(both, counts, strict=True)] if both else counts
         steady = counts[250:]  # after the first second (a new client gets every stream at once)
-        # all default streams together are ~230 messages a second, ~1 a frame: before the phases
-        # were spread, the frame where the 1, 2, 5 and 10 Hz streams fell together sent 22
+        # the default streams are ~210 messages a second per link: before the phases were
+        # spread, the frame where the 1, 2, 5 and 10 Hz streams fell together sent 22
         assert max(steady) <= 8, max(steady)
         per_s: Counter[int] = Counter()
         for c in ids[250:500]:
@@ -83,3 +85,7 @@ def test_no_frame_sends_the_streams_all_at_once_and_every_rate_is_kept() -> None
             sends = per_s[mid] / per_msg
             expected = 1e6 / iv
             assert abs(sends - expected) <= 1.0, (mid, sends, expected)
+    # both links: 44 messages in one frame before; and few frames send anything (each builds
+    # the snapshot): about 90 of the 250 a second
+    assert max(both[250:]) <= 12, max(both[250:])
+    assert sum(1 for c in both[250:500] if c) <= 100
