@@ -1133,7 +1133,7 @@ class GcsLink:
     def _unverified_budget(self, nbytes: int) -> bool:
         """Refill the shared budget of unverified clients (``MAV_UNVER_RATE`` bytes per
         simulated second, burst one second); True when more than ``nbytes`` are left (the
-        caller deducts what it sent, which may leave a debt of one message)."""
+        caller deducts what it sent, and sends a message only if it fits)."""
         rate = self._unver_rate
         tokens = self._unver_tokens
         if tokens is None or self._sim_us < self._unver_sim_us:
@@ -1163,7 +1163,13 @@ class GcsLink:
             log.exception("%s link: cannot encode %s", self.name, m.get_type())
             return
         if unverified:
-            self._unver_tokens = (self._unver_tokens or 0.0) - len(buf)  # may go into debt
+            left = self._unver_tokens or 0.0
+            if len(buf) > left:  # does not fit in what is left: dropped, no debt
+                self._counts["tx_unverified_dropped"] += 1
+                if tap:
+                    self._tap(buf)
+                return
+            self._unver_tokens = left - len(buf)
         peer.seq = (peer.seq + 1) % 256
         if tap:
             self._tap(buf)
