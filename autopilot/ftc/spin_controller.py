@@ -135,7 +135,7 @@ class SpinConfig:
     spinup_opp_frac: float = 0.2
     spinup_opp_margin_n: float = 0.3
     low_tw_acc_h_max_m_s2: float = 3.0
-    hildreth_max_iter: int = 500  # worst case ~0.35 ms measured (hildreth.py: 0.4-0.7 us a sweep)
+    hildreth_max_iter: int = 500  # a solve at the cap 0.5-0.7 ms of CPU measured (0.4-1.9 us a sweep)
     spinup_plan: bool = True
     plan: PlannerConfig = field(default_factory=PlannerConfig)
     plan_max_tilt_deg: float = 15.0
