@@ -246,6 +246,31 @@ def _msg_name(v: Any) -> str:
     return str(v).split("\x00", 1)[0]
 
 
+STREAM_PHASE_UNIT_US = 20_000  # stream phases are whole multiples of this (5 frames, the 50 Hz interval)
+_STREAM_SLOT = {msg_id: i for i, msg_id in enumerate(streams.STREAMS)}
+LINK_PHASE_SLOTS = 1  # the API link's streams one unit after the GCS link's
+
+
+def stream_phase_us(msg_id: int, interval_us: int, link_id: int = 0) -> int:
+    """When in its interval a stream is sent [simulated us, 0 <= phase < interval]: stream i of
+    :data:`streams.STREAMS` i units of :data:`STREAM_PHASE_UNIT_US` after the whole interval,
+    each link :data:`LINK_PHASE_SLOTS` units further on. Had every stream the same phase, the
+    frame where the 1 Hz, 5 Hz and 10 Hz streams fall together would build and send 22+
+    messages per link after its answer (2-3.5 ms of CPU), and at 250 Hz free-running the next
+    frame's answer missed its frame every 0.2 s. Phases a whole 50 Hz interval apart keep the
+    frames that send anything few (about 90 a second for both links, 70 before; each builds the
+    vehicle snapshot) and each of them small (at most 12 messages for both links, 44 before)."""
+    if interval_us <= 0:
+        return 0
+    slot = _STREAM_SLOT.get(msg_id, 0) + LINK_PHASE_SLOTS * link_id
+    return (slot * STREAM_PHASE_UNIT_US) % interval_us
+
+
+def next_on_grid(time_us: int, interval_us: int, phase_us: int) -> int:
+    """The first time after ``time_us`` that is ``phase_us`` past a whole ``interval_us``."""
+    return time_us + interval_us - (time_us - phase_us) % interval_us
+
+
 class GcsLink:
     """A PX4-like MAVLink instance on one UDP socket (see module docstring).
 
@@ -547,7 +572,9 @@ class GcsLink:
                     next_any = min(next_any, due)
                     continue
                 if due is None or time_us - due >= interval:
-                    peer.next_due_us[msg_id] = time_us + interval
+                    # on the stream's own grid (see stream_phase_us): a late or first send
+                    # re-joins it, so that the streams stay spread over the frames
+                    peer.next_due_us[msg_id] = next_on_grid(time_us, interval, self._phase_us(msg_id, interval))
                 else:
                     peer.next_due_us[msg_id] = due + interval
                 next_any = min(next_any, peer.next_due_us[msg_id])
@@ -558,6 +585,9 @@ class GcsLink:
                     self._send(m, peer, tap=first)
         self._next_any_us = next_any
         self._pump_params()
+
+    def _phase_us(self, msg_id: int, interval_us: int) -> int:
+        return stream_phase_us(msg_id, interval_us, self.link_id)
 
     def send_statustext(self, st: StatusText) -> None:
         """Send ``st`` to every peer, split into 50-character chunks if longer."""
@@ -1103,7 +1133,7 @@ class GcsLink:
     def _unverified_budget(self, nbytes: int) -> bool:
         """Refill the shared budget of unverified clients (``MAV_UNVER_RATE`` bytes per
         simulated second, burst one second); True when more than ``nbytes`` are left (the
-        caller deducts what it sent, which may leave a debt of one message)."""
+        caller deducts what it sent, and sends a message only if it fits)."""
         rate = self._unver_rate
         tokens = self._unver_tokens
         if tokens is None or self._sim_us < self._unver_sim_us:
@@ -1133,7 +1163,13 @@ class GcsLink:
             log.exception("%s link: cannot encode %s", self.name, m.get_type())
             return
         if unverified:
-            self._unver_tokens = (self._unver_tokens or 0.0) - len(buf)  # may go into debt
+            left = self._unver_tokens or 0.0
+            if len(buf) > left:  # does not fit in what is left: dropped, no debt
+                self._counts["tx_unverified_dropped"] += 1
+                if tap:
+                    self._tap(buf)
+                return
+            self._unver_tokens = left - len(buf)
         peer.seq = (peer.seq + 1) % 256
         if tap:
             self._tap(buf)
