@@ -12,11 +12,12 @@ Run: ``python bench/sim_frame.py [--vehicle eth] [--seconds 10] [--trace-out f.n
 2. The MAVLink cost the UDP server adds per frame: encoding a frame's messages
    (``SimServer.send_frame`` without the socket) and decoding one HIL_ACTUATOR_CONTROLS.
 3. A cProfile of the replay (top functions by own time).
-4. ``--trace-out``: an in-process flight (take-off to 10 m, hold, rotor 1 off at 11 s scheduled in
-   the simulator, 0.5 m/s gusts, landing commanded at 17 s, to 30 s) stored per frame (physics state,
-   IMU frame, command);
-   ``--trace-in``: the same flight compared with a stored one (largest difference per record; 0 when
-   the code change kept the flight bit-identical).
+4. ``--trace-out``: two in-process flights (take-off to 10 m, hold, rotor 1 off at 11 s scheduled in
+   the simulator, 0.5 m/s gusts, landing commanded at 17 s, to 30 s; take-off to 3 m in 0.3 m/s
+   gusts, landing at 8 s, touchdown, to 16 s) stored per frame (physics state, IMU frame, truth,
+   command, touchdowns, battery);
+   ``--trace-in``: the same flights compared with stored ones (largest difference per record; 0 when
+   the code change kept the flights bit-identical). ``--trace-only``: skip the tables.
 
 5. ``--udp SECONDS``: the two real processes over UDP in lockstep at ``--speed 0``, hovering, with a
    GCS (truth at 50 Hz) and an API client connected: simulated time against the wall clock (the
@@ -196,19 +197,11 @@ def udp_lockstep(vehicle: str, wall_s: float) -> dict[str, float]:
         return out
 
 
-def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
-    """Take-off to 10 m, hold, rotor 1 off at 11 s (scheduled), gusts 0.5 m/s, land at 17 s, to 30 s."""
-    cfg = SimConfig(
-        wind=WindConfig(gust_std_m_s=0.5),
-        faults=(ScheduledFault(11.0, FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1),),
-    )
-    pair = InProcessPair(vehicle, seed=3, sim_config=cfg, log=False)
-    if not pair.arm_and_takeoff(10.0):
-        raise RuntimeError("the in-process pair did not take off")
+def _trace(pair: InProcessPair, end_s: float, land_s: float) -> dict[str, np.ndarray]:
+    """Fly ``pair`` to ``end_s`` (landing commanded at ``land_s``), storing every frame."""
     xs, imus, trs, cmds = [], [], [], []
-    end = 30.0
-    while pair.t_s < end:
-        if abs(pair.t_s - 17.0) < 1e-9:
+    while pair.t_s < end_s:
+        if abs(pair.t_s - land_s) < 1e-9:
             pair.command(21)  # MAV_CMD_NAV_LAND: the touchdown
         fr = pair.sim.sensor_frame()
         i = fr.imu
@@ -229,6 +222,10 @@ def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
         "truth": np.array(trs),
         "cmd": np.array(cmds, dtype=float),
         "summary_t": np.array([e.time_us for e in pair.sim.fault_events], dtype=float),
+        "touchdown": np.array(
+            [(d.time_us, d.vertical_speed_m_s, d.horizontal_speed_m_s, d.tilt_deg) for d in pair.sim.touchdowns],
+            dtype=float,
+        ).reshape(-1, 4),
         "summary": np.array(
             [
                 pair.sim.max_tilt_deg,
@@ -241,6 +238,25 @@ def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
     }
 
 
+def trace_flight(vehicle: str) -> dict[str, np.ndarray]:
+    """Two flights: take-off to 10 m, hold, rotor 1 off at 11 s (scheduled), gusts 0.5 m/s, land
+    at 17 s, to 30 s; and (keys ``land_*``) take-off to 3 m in 0.3 m/s gusts, land at 8 s, to 16 s
+    (the touchdown: a frame the simulator splits at the touching step)."""
+    cfg = SimConfig(
+        wind=WindConfig(gust_std_m_s=0.5),
+        faults=(ScheduledFault(11.0, FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 1),),
+    )
+    pair = InProcessPair(vehicle, seed=3, sim_config=cfg, log=False)
+    if not pair.arm_and_takeoff(10.0):
+        raise RuntimeError("the in-process pair did not take off")
+    out = _trace(pair, 30.0, 17.0)
+    pair = InProcessPair(vehicle, seed=4, sim_config=SimConfig(wind=WindConfig(gust_std_m_s=0.3)), log=False)
+    if not pair.arm_and_takeoff(3.0):
+        raise RuntimeError("the in-process pair did not take off")
+    out.update({f"land_{k}": v for k, v in _trace(pair, 16.0, 8.0).items()})
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="eth")
@@ -250,10 +266,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--udp", type=float, default=0.0, help="wall seconds of the real pair over UDP (0: skip)")
     ap.add_argument("--trace-out", type=Path, default=None, help="store the trace flight here (.npz)")
     ap.add_argument("--trace-in", type=Path, default=None, help="compare the trace flight with this one (.npz)")
+    ap.add_argument("--trace-only", action="store_true", help="only the trace flights (with --trace-out/--trace-in)")
     args = ap.parse_args(argv)
     load = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min)")
 
+    if not args.trace_only:
+        tables(args)
+    if args.trace_out is not None or args.trace_in is not None:
+        trace_compare(args)
+    return 0
+
+
+def tables(args: argparse.Namespace) -> None:
+    """The replay, server, profile and (``--udp``) process tables."""
     print(f"== the simulator alone, replaying {args.seconds:g} s of hover commands (best of {args.repeat}) ==")
     print(
         f"{'case':<24} {'sensor_frame us':>16} {'advance us':>11} {'frame us':>9} {'bare us':>8} "
@@ -292,27 +318,35 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"  {k:<36} {v:8.1f}")
         print(f"  CPU-bound real-time factor (4 ms / both processes' CPU per frame): {4000.0 / total:.1f}x")
 
-    if args.trace_out is not None or args.trace_in is not None:
-        print("\n== trace flight (take-off, 10 m hold, rotor 1 off at 11 s, gusts 0.5 m/s, land at 17 s, to 30 s) ==")
-        tr = trace_flight(args.vehicle)
-        sm = tr["summary"]
-        print(
-            f"  {len(tr['x'])} frames, fault events at {tr['summary_t'] * 1e-6} s, {sm[3]:.0f} touchdown(s), "
-            f"max tilt {sm[0]:.1f} deg"
-        )
-        if args.trace_out is not None:
-            np.savez(args.trace_out, **tr)  # type: ignore[arg-type]
-            print(f"  stored in {args.trace_out}")
-        if args.trace_in is not None:
-            base = np.load(args.trace_in)
-            for k in tr:
-                a, b = tr[k], base[k]
-                if a.shape != b.shape:
-                    print(f"  {k:<10} shapes differ: {a.shape} vs {b.shape}")
-                    continue
-                d = float(np.max(np.abs(a - b))) if a.size else 0.0
-                print(f"  {k:<10} largest difference {d:.3g} ({'identical' if np.array_equal(a, b) else 'differs'})")
-    return 0
+
+def trace_compare(args: argparse.Namespace) -> None:
+    """``--trace-out`` / ``--trace-in``: fly the trace flights, store or compare them."""
+    print(
+        "\n== trace flights (take-off, 10 m hold, rotor 1 off at 11 s, gusts 0.5 m/s, land at 17 s, to 30 s; "
+        "take-off to 3 m, land at 8 s, to 16 s) =="
+    )
+    tr = trace_flight(args.vehicle)
+    sm = tr["summary"]
+    print(
+        f"  {len(tr['x'])} frames, fault events at {tr['summary_t'] * 1e-6} s, {sm[3]:.0f} touchdown(s), "
+        f"max tilt {sm[0]:.1f} deg; landing flight: {len(tr['land_x'])} frames, "
+        f"{tr['land_summary'][3]:.0f} touchdown(s) at {tr['land_touchdown'][:, 0] * 1e-6} s"
+    )
+    if args.trace_out is not None:
+        np.savez(args.trace_out, **tr)  # type: ignore[arg-type]
+        print(f"  stored in {args.trace_out}")
+    if args.trace_in is not None:
+        base = np.load(args.trace_in)
+        for k in tr:
+            if k not in base:
+                print(f"  {k:<16} not in {args.trace_in}")
+                continue
+            a, b = tr[k], base[k]
+            if a.shape != b.shape:
+                print(f"  {k:<16} shapes differ: {a.shape} vs {b.shape}")
+                continue
+            d = float(np.max(np.abs(a - b))) if a.size else 0.0
+            print(f"  {k:<16} largest difference {d:.3g} ({'identical' if np.array_equal(a, b) else 'differs'})")
 
 
 if __name__ == "__main__":

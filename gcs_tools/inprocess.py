@@ -108,14 +108,15 @@ class InProcessPair:
         if fr.battery is not None:
             b = fr.battery
             bat = BatteryState(b.voltage_v, b.current_a, b.remaining_pct / 100.0, b.consumed_mah)
-        cmd = self.ap.on_frame(fr.imu, fr.gps, fr.truth, bat, fr.esc)
+        imu = fr.imu
+        tr = fr.truth
+        cmd = self.ap.on_frame(imu, fr.gps, tr, bat, fr.esc)
         for req in self.ap.sim_requests:
             p = req.params
             self.sim.inject(p[0], p[1], p[2], p[3], p[4])
         self.ap.sim_requests.clear()
         if self.log is not None:
             lg = self.log
-            tr = fr.truth
             lg.t_s.append(tr.time_us * 1e-6)
             lg.pos_true.append(tr.pos_ned_m)
             lg.vel_true.append(tr.vel_ned_m_s)
@@ -138,7 +139,7 @@ class InProcessPair:
                 t0 = time.thread_time()
                 for text in texts:
                     self.ulog.text(text)
-                self.ulog.on_frame(self.ap, fr.imu)
+                self.ulog.on_frame(self.ap, imu)
                 self.ulog_s += time.thread_time() - t0
         self.sim.advance(cmd)
         self.gc_pacer.idle()

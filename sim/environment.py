@@ -29,11 +29,14 @@ def gust_step(gust: Array, noise: Array, a: float, c: float) -> None:
 class Wind:
     """Wind velocity NED [m/s] as a function of simulated time (advanced in steps of dt [s])."""
 
-    def __init__(self, cfg: WindConfig, rng: np.random.Generator) -> None:
+    def __init__(self, cfg: WindConfig, rng: np.random.Generator, gust_state: Array | None = None) -> None:
+        """``gust_state``: where the 3 gust values live (e.g. a view into the simulator's
+        workspace, whose frame kernel steps them in place); a new array if None."""
         self._cfg = cfg
         self._rng = rng
         self.mean_ned_m_s = np.array(cfg.mean_ned_m_s, dtype=np.float64)
-        self.gust_ned_m_s = np.zeros(3)  # the gust part [m/s] (the simulator's frame kernel steps it in place)
+        self.gust_ned_m_s = np.zeros(3) if gust_state is None else gust_state  # the gust part [m/s]
+        self.gust_ned_m_s[:] = 0.0
 
     @property
     def gusty(self) -> bool:

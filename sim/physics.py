@@ -138,6 +138,29 @@ def initial_state(n_rotors: int) -> Array:
     return x
 
 
+@numba.njit(cache=True, inline="always")
+def motor_target(
+    w_cmd_rad_s: float,
+    armed: bool,
+    lam: float,
+    stuck: bool,
+    w_stuck_rad_s: float,
+    w_min_rad_s: float,
+    w_max_rad_s: float,
+) -> float:
+    """The speed one motor tracks [rad/s] (see :func:`motor_targets`)."""
+    if stuck:
+        return w_stuck_rad_s
+    w = 0.0
+    if armed:
+        w = w_cmd_rad_s
+        if not w >= w_min_rad_s:  # also NaN
+            w = w_min_rad_s
+        elif w > w_max_rad_s:
+            w = w_max_rad_s
+    return lam * w
+
+
 @numba.njit(cache=True)
 def motor_targets(
     w_cmd_rad_s: Array,
@@ -158,17 +181,7 @@ def motor_targets(
     n = w_cmd_rad_s.shape[0]
     out = np.empty(n)
     for i in range(n):
-        if stuck[i]:
-            out[i] = w_stuck_rad_s[i]
-            continue
-        w = 0.0
-        if armed:
-            w = w_cmd_rad_s[i]
-            if not w >= w_min_rad_s:  # also NaN
-                w = w_min_rad_s
-            elif w > w_max_rad_s:
-                w = w_max_rad_s
-        out[i] = lam[i] * w
+        out[i] = motor_target(w_cmd_rad_s[i], armed, lam[i], stuck[i] != 0, w_stuck_rad_s[i], w_min_rad_s, w_max_rad_s)
     return out
 
 
@@ -248,14 +261,14 @@ def derivative(x: Array, w_tgt: Array, p: Array, dx: Array) -> None:
 def rk4_into(x: Array, w_cmd: Array, dt: float, p: Array, k: Array, out: Array) -> None:
     """One fixed RK4 step of length ``dt`` [s] from ``x`` into ``out`` (``x`` is not modified);
     ``w_cmd`` is the speed each motor tracks [rad/s] (see :func:`motor_targets`); ``k`` is a
-    (5, len(x)) scratch array. The quaternion is renormalised and the eq. 2.12 slew limit is
-    enforced exactly."""
+    scratch array of at least 5 len(x) values. The quaternion is renormalised and the eq. 2.12
+    slew limit is enforced exactly."""
     ns = x.shape[0]
-    k1 = k[0]
-    k2 = k[1]
-    k3 = k[2]
-    k4 = k[3]
-    xt = k[4]
+    k1 = k[0:ns]
+    k2 = k[ns : 2 * ns]
+    k3 = k[2 * ns : 3 * ns]
+    k4 = k[3 * ns : 4 * ns]
+    xt = k[4 * ns : 5 * ns]
     derivative(x, w_cmd, p, k1)
     h = 0.5 * dt
     for j in range(ns):
@@ -290,7 +303,7 @@ def step(x: Array, w_cmd: Array, dt: float, p: Array) -> Array:
     """One fixed RK4 step of length ``dt`` [s] (:func:`rk4_into`); returns the new state."""
     ns = x.shape[0]
     out = np.empty(ns)
-    rk4_into(x, w_cmd, dt, p, np.empty((5, ns)), out)
+    rk4_into(x, w_cmd, dt, p, np.empty(5 * ns), out)
     return out
 
 

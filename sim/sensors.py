@@ -19,8 +19,6 @@ from ftc_common.messages import (
     FIELDS_GYRO,
     FIELDS_MAG,
     GpsFix,
-    GroundTruth,
-    ImuFrame,
     Vec3,
 )
 from ftc_common.vehicle import GRAVITY_M_S2
@@ -29,6 +27,11 @@ from sim.faults import FailureType, FailureUnit, FaultState
 from sim.physics import IDX_OMEGA, IDX_POS, IDX_QUAT, IDX_ROTOR, IDX_VEL, derivative
 
 Array = npt.NDArray[np.float64]
+
+ALL_FIELDS = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_MAG | FIELDS_BARO
+# the values of an ImuFrame and of a GroundTruth, in their fields' order (ftc_common.messages)
+ImuValues = tuple[int, Vec3, Vec3, Vec3, float, float, float, int]
+TruthValues = tuple[int, tuple[float, float, float, float], Vec3, Vec3, Vec3, Vec3, float, float, float]
 
 # WGS84
 _A = 6378137.0
@@ -59,6 +62,23 @@ def isa_temperature_degc(alt_msl_m: float) -> float:
     return _T0_K - _LAPSE_K_M * alt_msl_m - 273.15
 
 
+RAD_TO_DEG = 180.0 / math.pi  # (math.degrees multiplies by this same double)
+
+
+@numba.njit(cache=True, inline="always")
+def ned_to_geodetic(
+    lat0_deg: float, lon0_deg: float, alt0_msl_m: float, r_meridian_m: float, r_parallel_m: float,
+    n_m: float, e_m: float, d_m: float,
+) -> tuple[float, float, float]:  # fmt: skip
+    """(lat deg, lon deg, alt MSL m) of a NED offset [m] from the home point (flat earth:
+    ``r_parallel_m`` is the normal radius times cos(lat0))."""
+    return (
+        lat0_deg + n_m / r_meridian_m * RAD_TO_DEG,
+        lon0_deg + e_m / r_parallel_m * RAD_TO_DEG,
+        alt0_msl_m - d_m,
+    )
+
+
 class GeoReference:
     """Local NED [m] <-> geodetic (flat earth about the home point, WGS84 radii)."""
 
@@ -71,59 +91,59 @@ class GeoReference:
         self._r_meridian = _A * (1.0 - _E2) / den**1.5
         self._r_normal = _A / math.sqrt(den)
         self._cos_lat = math.cos(math.radians(lat_deg))
+        self.r_parallel_m = self._r_normal * self._cos_lat
+
+    @property
+    def r_meridian_m(self) -> float:
+        return self._r_meridian
 
     def to_geodetic(self, n_m: float, e_m: float, d_m: float) -> tuple[float, float, float]:
-        """(lat deg, lon deg, alt MSL m) of a NED offset from home."""
-        lat = self.lat_deg + math.degrees(n_m / self._r_meridian)
-        lon = self.lon_deg + math.degrees(e_m / (self._r_normal * self._cos_lat))
-        return lat, lon, self.alt_msl_m - d_m
+        """(lat deg, lon deg, alt MSL m) of a NED offset from home (:func:`ned_to_geodetic`)."""
+        return ned_to_geodetic(
+            self.lat_deg, self.lon_deg, self.alt_msl_m, self._r_meridian, self.r_parallel_m, n_m, e_m, d_m
+        )
 
 
-# _sensor_kernel output layout
-V_GYRO = 0  # 0..2 gyro FRD [rad/s] (bias, noise, clipped)
-V_ACCEL = 3  # 3..5 specific force FRD [m/s^2] (bias, noise, clipped)
-V_MAG = 6  # 6..8 magnetic field FRD [gauss] (noise)
-V_BARO = 9  # 9 static pressure [hPa] (noise), 10 pressure altitude [m], 11 temperature [degC] (noise)
-V_TRUE_ACCEL = 12  # 12..14 true specific force FRD [m/s^2]
-V_STATE = 15  # 15.. a copy of the physics state x (layout physics.IDX_*)
 N_IMU_DRAWS = 11  # N(0, 1) draws per IMU frame: gyro 3, accel 3, mag 3, baro, temperature
 # constants of the kernel (one array: an array argument costs ~0.2 us of dispatch)
 C_FIELD = 0  # 0..2 earth field NED [gauss]
 C_SIGMA = 3  # 3..13 1-sigma noise per draw (N_IMU_DRAWS)
 C_GYRO_BIAS = 14  # 14..16 [rad/s]
 C_ACCEL_BIAS = 17  # 17..19 [m/s^2]
-C_SIZE = 20
+C_GYRO_RANGE = 20  # [rad/s]
+C_ACCEL_RANGE = 21  # [m/s^2]
+C_HOME = 22  # 22..24 home latitude [deg], longitude [deg], altitude MSL [m]
+C_R_MERIDIAN = 25  # [m]
+C_R_PARALLEL = 26  # normal radius times cos(home latitude) [m]
+C_SIZE = 27
 
 
 @numba.njit(cache=True, fastmath=False)
 def sensor_kernel(
-    ws: Array,
-    n_state: int,
-    o_tgt: int,
-    p: Array,
-    contact: bool,
-    c: Array,
-    buf: Array,
-    gyro_range: float,
-    accel_range: float,
-    home_alt_msl_m: float,
-) -> None:
-    """One frame's IMU, magnetometer, barometer and true specific force.
+    ws: Array, p: Array, c: Array, draws: Array, n_state: int, o_tgt: int, o_scratch: int, contact: bool
+) -> tuple[
+    tuple[float, float, float], tuple[float, float, float], tuple[float, float, float], float, float, float,
+    tuple[float, float, float, float], tuple[float, float, float], tuple[float, float, float],
+    tuple[float, float, float], tuple[float, float, float], float, float, float,
+]:  # fmt: skip
+    """One frame's IMU, magnetometer, barometer and ground truth.
 
     Reads the physics state ``ws[:n_state]`` and the motor targets ``ws[o_tgt:]`` (the simulator's
-    workspace) and the N(0, 1) draws ``buf[:N_IMU_DRAWS]`` (order gyro, accel, mag, baro,
-    temperature); writes ``buf[N_IMU_DRAWS:]`` (layout ``V_*``). The acceleration NED is the physics
-    derivative (zero while resting on the ground); specific force f = R^T (a - g e_z) (level at
-    rest: f_z = -g); mag = R^T B_earth; noise = sigma * draw; gyro and accelerometer are clipped
-    to their ranges. ``c``: constants (``C_*``)."""
+    workspace; ``n_state`` values of scratch at ``o_scratch``) and the N(0, 1) ``draws`` (order
+    gyro, accel, mag, baro, temperature). Returns (specific force FRD [m/s^2], gyro FRD [rad/s],
+    magnetic field FRD [gauss], static pressure [hPa], pressure altitude [m], temperature [degC];
+    then the truth: quaternion wxyz, body rates FRD [rad/s], position NED [m], velocity NED [m/s],
+    true specific force FRD [m/s^2], latitude [deg], longitude [deg], altitude MSL [m]), the
+    groups of :class:`~ftc_common.messages.ImuFrame` and :class:`~ftc_common.messages.GroundTruth`.
+    The acceleration NED is the physics derivative (zero while resting on the ground); specific
+    force f = R^T (a - g e_z) (level at rest: f_z = -g); mag = R^T B_earth; noise = sigma * draw;
+    gyro and accelerometer are clipped to their ranges. ``c``: constants (``C_*``)."""
     x = ws[:n_state]
-    draws = buf[:N_IMU_DRAWS]
-    out = buf[N_IMU_DRAWS:]
     ax = 0.0
     ay = 0.0
     az = 0.0
     if not contact:
-        dx = np.empty(n_state)
+        dx = ws[o_scratch : o_scratch + n_state]
         derivative(x, ws[o_tgt : o_tgt + n_state - IDX_ROTOR], p, dx)
         ax = dx[3]
         ay = dx[4]
@@ -140,23 +160,39 @@ def sensor_kernel(
     r21 = 2 * (qy * qz + qw * qx)
     r22 = 1 - 2 * (qx * qx + qy * qy)
     bx, by, bz = c[C_FIELD], c[C_FIELD + 1], c[C_FIELD + 2]
-    body_f = (r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az)
-    body_b = (r00 * bx + r10 * by + r20 * bz, r01 * bx + r11 * by + r21 * bz, r02 * bx + r12 * by + r22 * bz)
+    f0 = r00 * ax + r10 * ay + r20 * az
+    f1 = r01 * ax + r11 * ay + r21 * az
+    f2 = r02 * ax + r12 * ay + r22 * az
+    b0 = r00 * bx + r10 * by + r20 * bz
+    b1 = r01 * bx + r11 * by + r21 * bz
+    b2 = r02 * bx + r12 * by + r22 * bz
     sg = C_SIGMA
-    for i in range(3):
-        g = x[IDX_OMEGA + i] + c[C_GYRO_BIAS + i] + c[sg + i] * draws[i]
-        out[V_GYRO + i] = min(max(g, -gyro_range), gyro_range)
-        a = body_f[i] + c[C_ACCEL_BIAS + i] + c[sg + 3 + i] * draws[3 + i]
-        out[V_ACCEL + i] = min(max(a, -accel_range), accel_range)
-        out[V_MAG + i] = body_b[i] + c[sg + 6 + i] * draws[6 + i]
-        out[V_TRUE_ACCEL + i] = body_f[i] + 0.0 + 0.0  # (as with zero bias and noise: -0.0 reads 0.0)
-    alt = home_alt_msl_m - x[IDX_POS + 2]
+    gr = c[C_GYRO_RANGE]
+    ar = c[C_ACCEL_RANGE]
+    g0 = min(max(x[IDX_OMEGA] + c[C_GYRO_BIAS] + c[sg] * draws[0], -gr), gr)
+    g1 = min(max(x[IDX_OMEGA + 1] + c[C_GYRO_BIAS + 1] + c[sg + 1] * draws[1], -gr), gr)
+    g2 = min(max(x[IDX_OMEGA + 2] + c[C_GYRO_BIAS + 2] + c[sg + 2] * draws[2], -gr), gr)
+    a0 = min(max(f0 + c[C_ACCEL_BIAS] + c[sg + 3] * draws[3], -ar), ar)
+    a1 = min(max(f1 + c[C_ACCEL_BIAS + 1] + c[sg + 4] * draws[4], -ar), ar)
+    a2 = min(max(f2 + c[C_ACCEL_BIAS + 2] + c[sg + 5] * draws[5], -ar), ar)
+    m0 = b0 + c[sg + 6] * draws[6]
+    m1 = b1 + c[sg + 7] * draws[7]
+    m2 = b2 + c[sg + 8] * draws[8]
+    home_alt = c[C_HOME + 2]
+    alt = home_alt - x[IDX_POS + 2]
     pres = isa_pressure_hpa(alt) + c[sg + 9] * draws[9]
-    out[V_BARO] = pres
-    out[V_BARO + 1] = isa_altitude_m(pres)
-    out[V_BARO + 2] = isa_temperature_degc(alt) + c[sg + 10] * draws[10]
-    for i in range(n_state):
-        out[V_STATE + i] = x[i]
+    temp = isa_temperature_degc(alt) + c[sg + 10] * draws[10]
+    pn, pe, pd = x[IDX_POS], x[IDX_POS + 1], x[IDX_POS + 2]
+    lat, lon, alt_msl = ned_to_geodetic(
+        c[C_HOME], c[C_HOME + 1], home_alt, c[C_R_MERIDIAN], c[C_R_PARALLEL], pn, pe, pd
+    )
+    return (
+        (a0, a1, a2), (g0, g1, g2), (m0, m1, m2), pres, isa_altitude_m(pres), temp,
+        (qw, qx, qy, qz), (x[IDX_OMEGA], x[IDX_OMEGA + 1], x[IDX_OMEGA + 2]), (pn, pe, pd),
+        (x[IDX_VEL], x[IDX_VEL + 1], x[IDX_VEL + 2]),
+        (f0 + 0.0 + 0.0, f1 + 0.0 + 0.0, f2 + 0.0 + 0.0),  # (as with zero bias and noise: -0.0 reads 0.0)
+        lat, lon, alt_msl,
+    )  # fmt: skip
 
 
 def _t3(a: Array) -> Vec3:
@@ -186,84 +222,76 @@ class Sensors:
             + [imu.baro_noise_hpa, imu.temperature_noise_degc]
         )
         self._consts = np.concatenate(
-            [self._earth_field, self._imu_sigma, self.gyro_bias_rad_s, self.accel_bias_m_s2]
+            [
+                self._earth_field,
+                self._imu_sigma,
+                self.gyro_bias_rad_s,
+                self.accel_bias_m_s2,
+                [imu.gyro_range_rad_s, imu.accel_range_m_s2],
+                [cfg.home_lat_deg, cfg.home_lon_deg, cfg.home_alt_msl_m],
+                [self.geo.r_meridian_m, self.geo.r_parallel_m],
+            ]
         )  # layout C_*
-        self._buf = np.zeros(0)  # draws then values (sensor_kernel), sized at the first frame
-        self._home_alt_m = cfg.home_alt_msl_m
-        self._last_gyro: Vec3 = (0.0, 0.0, 0.0)
-        self._last_accel: Vec3 = (0.0, 0.0, 0.0)
-        self._last_mag: Vec3 = (0.0, 0.0, 0.0)
-        self._last_baro = (0.0, 0.0, 0.0)
+        assert self._consts.shape == (C_SIZE,)
+        self._draws = np.zeros(N_IMU_DRAWS)  # the frame's N(0, 1) draws (zero without noise)
+        self._last: tuple[Vec3, Vec3, Vec3, tuple[float, float, float]] = (
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+            (0.0, 0.0, 0.0),
+        )  # the last values sent as updated: gyro, accel, mag, baro (what a STUCK sensor repeats)
         self._gps_walk = np.zeros(3)
         self._last_gps: GpsFix | None = None
         self.next_gps_us = 0
 
     # ---- IMU + ground truth -------------------------------------------------------------
     def frame(
-        self, time_us: int, ws: Array, n_state: int, o_tgt: int, p: Array, contact: bool, faults: FaultState
-    ) -> tuple[ImuFrame, GroundTruth]:
+        self, time_us: int, ws: Array, p: Array, n_state: int, o_tgt: int, o_scratch: int, contact: bool,
+        faults: FaultState,
+    ) -> tuple[ImuValues, TruthValues]:  # fmt: skip
         """HIL_SENSOR and HIL_STATE_QUATERNION content at ``time_us`` for the physics state
-        ``ws[:n_state]`` (the simulator's workspace; motor targets at ``o_tgt``, parameters ``p``,
-        ``contact``: what the acceleration depends on)."""
-        imu_cfg = self._cfg.imu
-        buf = self._buf
-        if buf.shape[0] != N_IMU_DRAWS + V_STATE + n_state:
-            buf = self._buf = np.zeros(N_IMU_DRAWS + V_STATE + n_state)
+        ``ws[:n_state]`` (the simulator's workspace; motor targets at ``o_tgt``, ``n_state`` values
+        of scratch at ``o_scratch``; parameters ``p``; ``contact``: what the acceleration depends
+        on): the values of an :class:`~ftc_common.messages.ImuFrame` and of a
+        :class:`~ftc_common.messages.GroundTruth`, in their fields' order."""
         if self._noise:
-            self._rng.standard_normal(out=buf[:N_IMU_DRAWS])
-        sensor_kernel(
-            ws, n_state, o_tgt, p, contact, self._consts, buf, imu_cfg.gyro_range_rad_s, imu_cfg.accel_range_m_s2,
-            self._home_alt_m,
-        )  # fmt: skip
-        f = buf.tolist()[N_IMU_DRAWS:]
-        gyro: Vec3 = (f[0], f[1], f[2])
-        accel: Vec3 = (f[3], f[4], f[5])
-        mag: Vec3 = (f[6], f[7], f[8])
-        baro = (f[9], f[10], f[11])
-        if not faults.any_sensor_fault():
-            fields = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_MAG | FIELDS_BARO
-        else:
-            s = faults.sensors
-            fields = 0
-            gyro, ok = self._apply(s[FailureUnit.SENSOR_GYRO], gyro, self._last_gyro, imu_cfg.gyro_range_rad_s)
-            fields |= FIELDS_GYRO if ok else 0
-            accel, ok = self._apply(s[FailureUnit.SENSOR_ACCEL], accel, self._last_accel, imu_cfg.accel_range_m_s2)
-            fields |= FIELDS_ACCEL if ok else 0
-            mag, ok = self._apply(s[FailureUnit.SENSOR_MAG], mag, self._last_mag, 1.0)
-            fields |= FIELDS_MAG if ok else 0
-            bmode = s[FailureUnit.SENSOR_BARO]
-            if bmode == FailureType.OFF:
-                baro = (0.0, 0.0, 0.0)
-            else:
-                if bmode == FailureType.STUCK:
-                    baro = self._last_baro
-                elif bmode == FailureType.GARBAGE:
-                    gp = float(self._rng.uniform(300.0, 1100.0))
-                    baro = (gp, isa_altitude_m(gp), float(self._rng.uniform(-40.0, 60.0)))
-                fields |= FIELDS_BARO
-        if fields & FIELDS_GYRO:
-            self._last_gyro = gyro
-        if fields & FIELDS_ACCEL:
-            self._last_accel = accel
-        if fields & FIELDS_MAG:
-            self._last_mag = mag
-        if fields & FIELDS_BARO:
-            self._last_baro = baro
-        imu = ImuFrame(time_us, accel, gyro, mag, baro[0], baro[1], baro[2], fields)
-        pos: Vec3 = (f[15], f[16], f[17])
-        lat, lon, alt = self.geo.to_geodetic(*pos)
-        truth = GroundTruth(
-            time_us,
-            (f[21], f[22], f[23], f[24]),
-            (f[25], f[26], f[27]),
-            pos,
-            (f[18], f[19], f[20]),
-            (f[12], f[13], f[14]),
-            lat,
-            lon,
-            alt,
+            self._rng.standard_normal(out=self._draws)
+        accel, gyro, mag, pres, palt, temp, q, w, pos, vel, f_true, lat, lon, alt = sensor_kernel(
+            ws, p, self._consts, self._draws, n_state, o_tgt, o_scratch, contact
         )
-        return imu, truth
+        truth = (time_us, q, w, pos, vel, f_true, lat, lon, alt)
+        if not faults.any_sensor_fault():
+            baro = (pres, palt, temp)
+            self._last = (gyro, accel, mag, baro)
+            return (time_us, accel, gyro, mag, pres, palt, temp, ALL_FIELDS), truth
+        imu_cfg = self._cfg.imu
+        s = faults.sensors
+        fields = 0
+        last_gyro, last_accel, last_mag, last_baro = self._last
+        gyro, ok = self._apply(s[FailureUnit.SENSOR_GYRO], gyro, last_gyro, imu_cfg.gyro_range_rad_s)
+        fields |= FIELDS_GYRO if ok else 0
+        accel, ok = self._apply(s[FailureUnit.SENSOR_ACCEL], accel, last_accel, imu_cfg.accel_range_m_s2)
+        fields |= FIELDS_ACCEL if ok else 0
+        mag, ok = self._apply(s[FailureUnit.SENSOR_MAG], mag, last_mag, 1.0)
+        fields |= FIELDS_MAG if ok else 0
+        bmode = s[FailureUnit.SENSOR_BARO]
+        baro = (pres, palt, temp)
+        if bmode == FailureType.OFF:
+            baro = (0.0, 0.0, 0.0)
+        else:
+            if bmode == FailureType.STUCK:
+                baro = last_baro
+            elif bmode == FailureType.GARBAGE:
+                gp = float(self._rng.uniform(300.0, 1100.0))
+                baro = (gp, isa_altitude_m(gp), float(self._rng.uniform(-40.0, 60.0)))
+            fields |= FIELDS_BARO
+        self._last = (
+            gyro if fields & FIELDS_GYRO else last_gyro,
+            accel if fields & FIELDS_ACCEL else last_accel,
+            mag if fields & FIELDS_MAG else last_mag,
+            baro if fields & FIELDS_BARO else last_baro,
+        )
+        return (time_us, accel, gyro, mag, baro[0], baro[1], baro[2], fields), truth
 
     def _apply(self, mode: FailureType, value: Vec3, last: Vec3, rng_range: float) -> tuple[Vec3, bool]:
         """Sensor fault on a 3-vector: (value to send, whether the field counts as updated)."""

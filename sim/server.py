@@ -303,7 +303,6 @@ class SimServer:
         HIL_STATE_QUATERNION (if ``truth``), BATTERY_STATUS, ESC_STATUS and HEARTBEAT (when
         due), then HIL_SENSOR, which closes the frame."""
         mav = self.mav
-        imu = f.imu
         if f.gps is not None:
             g = f.gps
             vn, ve, vd = g.vel_ned_m_s
@@ -351,27 +350,22 @@ class SimServer:
         if heartbeat:
             self._send(mav.heartbeat_encode(MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, 0, 0, 0))
         # HIL_SENSOR last: it closes the frame (what came before it belongs to the same time)
+        t_us, accel, gyro, mag, pres, palt, temp, fields = f.imu_values  # (ImuFrame's fields)
         self._send_values(
-            ID_HIL_SENSOR,
-            (
-                imu.time_us, *imu.accel_frd_m_s2, *imu.gyro_frd_rad_s, *imu.mag_frd_gauss,
-                imu.abs_pressure_hpa, 0.0, imu.pressure_alt_m, imu.temperature_degc, imu.fields_updated, 0,
-            ),
+            ID_HIL_SENSOR, (t_us, *accel, *gyro, *mag, pres, 0.0, palt, temp, fields, 0)
         )  # fmt: skip
         self._flush()
         self.stats.frames_sent += 1
 
     def _send_truth(self, f: SensorFrame) -> None:
-        t = f.truth
-        vx, vy, vz = t.vel_ned_m_s
-        fx, fy, fz = t.accel_frd_m_s2
+        t_us, quat, omega, _pos, (vx, vy, vz), (fx, fy, fz), lat, lon, alt = f.truth_values  # (GroundTruth's)
         air = math.sqrt(vx * vx + vy * vy + vz * vz)
         g = 1000.0 / 9.80665  # mG per m/s^2
         self._send_values(
             ID_HIL_STATE_QUATERNION,
             (
-                t.time_us, *t.quat_wxyz, *t.omega_frd_rad_s,
-                _i32(t.lat_deg * 1e7), _i32(t.lon_deg * 1e7), _i32(t.alt_msl_m * 1000),
+                t_us, *quat, *omega,
+                _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
                 _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), _u16(air * 100), _u16(air * 100),
                 _i16(fx * g), _i16(fy * g), _i16(fz * g),
             ),

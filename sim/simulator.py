@@ -20,12 +20,12 @@ import numpy.typing as npt
 from ftc_common.messages import ActuatorCommand, EscReading, GpsFix, GroundTruth, ImuFrame
 from ftc_common.vehicle import VehicleParams
 from sim import physics
-from sim.battery import Battery, BatteryReading, abs_cubed_sum
+from sim.battery import B_SIZE, Battery, BatteryReading, abs_cubed_sum, battery_step
 from sim.config import SimConfig
 from sim.environment import Wind, gust_step
 from sim.faults import FailureType, FailureUnit, FaultEvent, FaultState, ScheduledFault, apply_inject_failure
 from sim.physics import RigidBodyState
-from sim.sensors import Sensors
+from sim.sensors import ImuValues, Sensors, TruthValues, isa_altitude_m
 
 TOUCHDOWN_MIN_HEIGHT_M = 0.01  # a lift-off lower than this is not recorded as a new touchdown
 ESC_RNG_STREAM = 0xE5C  # the ESC noise generator is seeded with (seed, ESC_RNG_STREAM)
@@ -40,78 +40,84 @@ ST_TOUCHDOWN = 2  # 1.0: the last call stopped after the step that touched down
 ST_W3 = 3  # sum(|w_i|^3) of the rotor speeds after the last step [rad^3/s^3] (battery load)
 ST_MIN_COS_TILT = 4  # smallest cos(tilt) after a frame so far (the largest tilt)
 ST_SIZE = 5
+# advance_kernel's constants (part of the workspace, written once)
+K_DT = 0  # physics step [s]
+K_W_MIN = 1  # rotor speed limits [rad/s]
+K_W_MAX = 2
+K_GUST_A = 3  # gust_step coefficients for one physics step
+K_GUST_C = 4
+K_MEAN_WIND = 5  # 5..7 mean wind NED [m/s]
+K_FRAME_S = 8  # frame period [s] (the battery's load is drawn once per frame)
+K_SIZE = 9
 
 
 @numba.njit(cache=True, inline="always")
-def workspace_layout(n_rotors: int, n_steps: int) -> tuple[int, int, int, int, int, int, int, int, int, int]:
+def workspace_layout(
+    n_rotors: int, n_steps: int
+) -> tuple[int, int, int, int, int, int, int, int, int, int, int, int, int, int]:
     """Offsets into the simulator's flat float64 workspace (one array: a kernel argument costs
     ~0.2 us of dispatch per array) and its size: (x, controls, motor targets, lambda, stuck (0/1),
-    stuck speed, contact figures ``physics.OUT_*``, ``ST_*``, gust draws (3 per step), size)."""
+    stuck speed, contact figures ``physics.OUT_*``, ``ST_*``, constants ``K_*``, gust NED (3),
+    battery (``battery.B_*``), scratch (6 states), gust draws (3 per step), size)."""
     n = n_rotors
-    o_ctrl = physics.IDX_ROTOR + n
+    ns = physics.IDX_ROTOR + n
+    o_ctrl = ns
     o_tgt = o_ctrl + n
     o_lam = o_tgt + n
     o_stuck = o_lam + n
     o_wstuck = o_stuck + n
     o_out = o_wstuck + n
     o_st = o_out + physics.OUT_SIZE
-    o_draw = o_st + ST_SIZE
-    return 0, o_ctrl, o_tgt, o_lam, o_stuck, o_wstuck, o_out, o_st, o_draw, o_draw + 3 * n_steps
+    o_k = o_st + ST_SIZE
+    o_gust = o_k + K_SIZE
+    o_bat = o_gust + 3
+    o_scr = o_bat + B_SIZE
+    o_draw = o_scr + 6 * ns
+    size = o_draw + 3 * n_steps
+    return 0, o_ctrl, o_tgt, o_lam, o_stuck, o_wstuck, o_out, o_st, o_k, o_gust, o_bat, o_scr, o_draw, size
 
 
 @numba.njit(cache=True, fastmath=False)
 def advance_kernel(
-    ws: Array,
-    p: Array,
-    gust: Array,
-    n_rotors: int,
-    n_frame_steps: int,
-    n_steps: int,
-    first_step: int,
-    armed: bool,
-    gusty: bool,
-    dt: float,
-    w_min: float,
-    w_max: float,
-    gust_a: float,
-    gust_c: float,
-    mean_n: float,
-    mean_e: float,
-    mean_d: float,
+    ws: Array, p: Array, n_rotors: int, n_frame_steps: int, n_steps: int, first_step: int, armed: bool, gusty: bool
 ) -> int:
-    """Up to ``n_steps`` physics steps of ``dt`` [s] of a frame of ``n_frame_steps``, the first
-    being step ``first_step`` of the frame, in place on the workspace ``ws`` (:func:`workspace_layout`;
-    the state x has the layout ``physics.IDX_*``); returns the steps made (fewer when a step
-    ended in a touchdown: then ``ST_TOUCHDOWN`` is 1 and the contact figures are that step's).
+    """Up to ``n_steps`` physics steps of a frame of ``n_frame_steps``, the first being step
+    ``first_step`` of the frame, in place on the workspace ``ws`` (:func:`workspace_layout`; the
+    state x has the layout ``physics.IDX_*``, the constants ``K_*``); returns the steps made (fewer
+    when a step ended in a touchdown: then ``ST_TOUCHDOWN`` is 1 and the contact figures are that
+    step's). When the frame is complete its battery load is drawn (:func:`battery.battery_step`).
 
     The controls (normalised, clipped to [0, 1], NaN as 0) times ``w_max`` are the commanded
-    speeds; :func:`physics.motor_targets` makes them the tracked speeds (written to the
-    workspace) under the rotor faults. With ``gusty`` each step first moves the ``gust``
+    speeds; :func:`physics.motor_target` makes them the tracked speeds (written to the
+    workspace) under the rotor faults. With ``gusty`` each step first moves the gust
     (:func:`environment.gust_step` with that step's 3 draws) and sets the wind NED in ``p`` to
     ``mean + gust``."""
     n = n_rotors
-    o_x, o_ctrl, o_tgt, o_lam, o_stuck, o_wstuck, o_out, o_st, o_draw, _ = workspace_layout(n, n_frame_steps)
+    o_x, o_ctrl, o_tgt, o_lam, o_stuck, o_wstuck, o_out, o_st, o_k, o_gust, o_bat, o_scr, o_draw, _ = workspace_layout(
+        n, n_frame_steps
+    )
     ns = physics.IDX_ROTOR + n
     x = ws[o_x : o_x + ns]
     out = ws[o_out : o_out + physics.OUT_SIZE]
     st = ws[o_st : o_st + ST_SIZE]
     w_tgt = ws[o_tgt : o_tgt + n]
-    w_cmd = np.empty(n)
+    gust = ws[o_gust : o_gust + 3]
+    k = ws[o_scr : o_scr + 5 * ns]
+    xn = ws[o_scr + 5 * ns : o_scr + 6 * ns]
+    dt = ws[o_k + K_DT]
+    w_min = ws[o_k + K_W_MIN]
+    w_max = ws[o_k + K_W_MAX]
+    gust_a = ws[o_k + K_GUST_A]
+    gust_c = ws[o_k + K_GUST_C]
     for i in range(n):
         c = ws[o_ctrl + i]
         if c == c:
             c = 0.0 if c < 0.0 else 1.0 if c > 1.0 else c
         else:
             c = 0.0
-        w_cmd[i] = c * w_max
-    tgt = physics.motor_targets(
-        w_cmd, armed, ws[o_lam : o_lam + n], ws[o_stuck : o_stuck + n], ws[o_wstuck : o_wstuck + n], w_min, w_max
-    )
-    for i in range(n):
-        w_tgt[i] = tgt[i]
-    k = np.empty((5, ns))
-    xn = np.empty(ns)
-    mean = (mean_n, mean_e, mean_d)
+        w_tgt[i] = physics.motor_target(
+            c * w_max, armed, ws[o_lam + i], ws[o_stuck + i] != 0.0, ws[o_wstuck + i], w_min, w_max
+        )
     st[ST_TOUCHDOWN] = 0.0
     done = n_steps
     for j in range(n_steps):
@@ -119,7 +125,7 @@ def advance_kernel(
             d = o_draw + 3 * (first_step + j)
             gust_step(gust, ws[d : d + 3], gust_a, gust_c)
             for i in range(3):
-                p[physics.P_WIND + i] = mean[i] + gust[i]
+                p[physics.P_WIND + i] = ws[o_k + K_MEAN_WIND + i] + gust[i]
         was_contact = st[ST_CONTACT] > 0.5
         physics.rk4_into(x, w_tgt, dt, p, k, xn)
         physics.ground_contact(x, xn, out)
@@ -135,24 +141,61 @@ def advance_kernel(
             done = j + 1
             break
     st[ST_W3] = abs_cubed_sum(x[physics.IDX_ROTOR :])
-    if first_step + done == n_frame_steps:  # the frame is complete: its tilt
+    if first_step + done == n_frame_steps:  # the frame is complete: its tilt and its battery load
         qx = x[physics.IDX_QUAT + 1]
         qy = x[physics.IDX_QUAT + 2]
         cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)
         if cos_tilt < st[ST_MIN_COS_TILT]:
             st[ST_MIN_COS_TILT] = cos_tilt
+        battery_step(ws[o_bat : o_bat + B_SIZE], st[ST_W3], ws[o_k + K_FRAME_S])
     return done
 
 
 @dataclass(frozen=True)
 class SensorFrame:
-    """Everything the simulator sends for one frame time."""
+    """Everything the simulator sends for one frame time. ``imu`` and ``truth`` are the records
+    of ``imu_values`` and ``truth_values`` (their fields in order), built when asked for: the
+    UDP server encodes the values without them."""
 
-    imu: ImuFrame
+    imu_values: ImuValues
     gps: GpsFix | None  # when a fix is due (and the GPS is not OFF)
-    truth: GroundTruth
+    truth_values: TruthValues
     battery: BatteryReading | None  # when a BATTERY_STATUS is due
     esc: EscReading | None = None  # when an ESC_STATUS is due (measured rotor speeds, noisy)
+
+    @classmethod
+    def of(
+        cls,
+        imu_values: ImuValues,
+        gps: GpsFix | None,
+        truth_values: TruthValues,
+        battery: BatteryReading | None,
+        esc: EscReading | None,
+    ) -> SensorFrame:
+        """The same frame as the constructor's, made without the frozen ``__init__``'s five
+        ``object.__setattr__`` calls (~1.5 us; the frame path builds one per frame)."""
+        f = object.__new__(cls)
+        d = f.__dict__
+        d["imu_values"] = imu_values
+        d["gps"] = gps
+        d["truth_values"] = truth_values
+        d["battery"] = battery
+        d["esc"] = esc
+        return f
+
+    @property
+    def time_us(self) -> int:
+        return self.imu_values[0]
+
+    @property
+    def imu(self) -> ImuFrame:
+        """The HIL_SENSOR record."""
+        return ImuFrame(*self.imu_values)
+
+    @property
+    def truth(self) -> GroundTruth:
+        """The HIL_STATE_QUATERNION record (ground truth)."""
+        return GroundTruth(*self.truth_values)
 
 
 @dataclass(frozen=True)
@@ -191,23 +234,40 @@ class Simulator:
             self._o_wstuck,
             self._o_out,
             self._o_st,
+            self._o_k,
+            self._o_gust,
+            self._o_bat,
+            self._o_scr,
             self._o_draw,
             size,
         ) = workspace_layout.py_func(n, self._substeps)  # fmt: skip (the kernels' own layout, uncompiled)
         self._ns = physics.state_size(n)
-        self._ws = np.zeros(size)  # everything the frame kernels read and write (workspace_layout)
-        self._ws[self._o_x : self._o_x + self._ns] = physics.initial_state(n)
+        ws = self._ws = np.zeros(size)  # everything the frame kernels read and write (workspace_layout)
+        ws[self._o_x : self._o_x + self._ns] = physics.initial_state(n)
         self._contact = True  # starts landed
-        self._ws[self._o_st + ST_CONTACT] = 1.0
-        self._ws[self._o_st + ST_MIN_COS_TILT] = 1.0
+        ws[self._o_st + ST_CONTACT] = 1.0
+        ws[self._o_st + ST_MIN_COS_TILT] = 1.0
         self.faults = FaultState(n)
         self.sensors = Sensors(config, self.rng)
-        self.wind = Wind(config.wind, self.rng)
+        self.wind = Wind(config.wind, self.rng, ws[self._o_gust : self._o_gust + 3])
         self._gusty = self.wind.gusty
         self._gust_a, self._gust_c = self.wind.coefficients(self._dt_s) if self._gusty else (0.0, 0.0)
+        k = self._o_k
+        ws[k + K_DT] = self._dt_s
+        ws[k + K_W_MIN] = vehicle.rotor_speed_min_rad_s
+        ws[k + K_W_MAX] = vehicle.rotor_speed_max_rad_s
+        ws[k + K_GUST_A] = self._gust_a
+        ws[k + K_GUST_C] = self._gust_c
+        ws[k + K_MEAN_WIND : k + K_MEAN_WIND + 3] = self.wind.mean_ned_m_s
+        ws[k + K_FRAME_S] = self.frame_period_us * 1e-6
         self.battery = Battery(
-            vehicle.battery_capacity_mah, vehicle.battery_cells, vehicle.torque_coeff_n_m_s2, config.battery
+            vehicle.battery_capacity_mah,
+            vehicle.battery_cells,
+            vehicle.torque_coeff_n_m_s2,
+            config.battery,
+            ws[self._o_bat : self._o_bat + B_SIZE],
         )
+        self._bind_views()
         self._next_battery_us = 0
         self._next_esc_us = 0
         self._esc_rng = np.random.default_rng([seed, ESC_RNG_STREAM])
@@ -220,6 +280,20 @@ class Simulator:
         self._last_cmd: ActuatorCommand | None = None
         self._sync_faults()
         self._apply_due_faults()
+
+    def _bind_views(self) -> None:
+        """Point the views into the workspace at ``self._ws`` (at construction, and after a copy
+        or unpickling, which copy each array on its own)."""
+        ws = self._ws
+        self._draws = ws[self._o_draw : self._o_draw + 3 * self._substeps]  # the frame's gust draws
+        self._controls = ws[self._o_ctrl : self._o_ctrl + self._n]
+        self.wind.gust_ned_m_s = ws[self._o_gust : self._o_gust + 3]
+        self.battery.bind(ws[self._o_bat : self._o_bat + B_SIZE])
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """(copy.deepcopy, pickle) The state, with the views bound to the new workspace."""
+        self.__dict__.update(state)
+        self._bind_views()
 
     # ---- state ----------------------------------------------------------------------------
     @property
@@ -266,21 +340,24 @@ class Simulator:
     # ---- lockstep -------------------------------------------------------------------------
     def sensor_frame(self) -> SensorFrame:
         """The frame for the present ``time_us`` (the same object when asked twice)."""
-        if self._cached is not None and self._cached.imu.time_us == self.time_us:
-            return self._cached
         t = self.time_us
-        imu, truth = self.sensors.frame(t, self._ws, self._ns, self._o_tgt, self._p, self._contact, self.faults)
+        c = self._cached
+        if c is not None and c.imu_values[0] == t:
+            return c
+        imu, truth = self.sensors.frame(
+            t, self._ws, self._p, self._ns, self._o_tgt, self._o_scr, self._contact, self.faults
+        )
         gps = self.sensors.gps(t, self._x, self.faults) if t >= self.sensors.next_gps_us else None
         bat = None
         if t >= self._next_battery_us:
             bat = self.battery.reading(t)
             self._next_battery_us += self.config.battery.period_us
         esc = None
-        if self.config.esc.period_us > 0 and t >= self._next_esc_us:
+        if t >= self._next_esc_us and self.config.esc.period_us > 0:
             esc = self.esc_reading(t)
             self._next_esc_us += self.config.esc.period_us
-        self._cached = SensorFrame(imu, gps, truth, bat, esc)
-        return self._cached
+        c = self._cached = SensorFrame.of(imu, gps, truth, bat, esc)
+        return c
 
     def esc_reading(self, time_us: int) -> EscReading:
         """What the ESCs measure now: the true rotor speeds (a stopped rotor reads ~0 rpm) and
@@ -302,23 +379,29 @@ class Simulator:
         """Step physics over one frame period with the given actuator command."""
         self._last_cmd = cmd
         n = self._n
-        ws = self._ws
         c = cmd.controls
-        o = self._o_ctrl
-        if len(c) >= n:
-            ws[o : o + n] = c[:n]
+        if len(c) == n:
+            self._controls[:] = c
+        elif len(c) > n:
+            self._controls[:] = c[:n]
         else:
-            ws[o : o + n] = 0.0
-            ws[o : o + len(c)] = c
+            self._controls[:] = 0.0
+            self._controls[: len(c)] = c
         armed = bool(cmd.armed)
         steps = self._substeps
         gusty = self._gusty
         if gusty:  # the gust draws of the frame's steps, in step order (as one draw per step)
-            self.wind.draw_into(ws[self._o_draw : self._o_draw + 3 * steps])
+            self.wind.draw_into(self._draws)
+        ws = self._ws
         o_st = self._o_st
-        v = self.vehicle
-        mean = self.wind.mean_ned_m_s
-        done = 0
+        if not self._schedule:  # (the usual frame: no fault due before its end)
+            made = advance_kernel(ws, self._p, n, steps, steps, 0, armed, gusty)
+            self.time_us += made * self._dt_us
+            done = made
+            if ws[o_st + ST_TOUCHDOWN] > 0.5:
+                self._touchdown()
+        else:
+            done = 0
         while done < steps:
             k = steps - done
             if self._schedule:
@@ -326,17 +409,12 @@ class Simulator:
                     self._apply_due_faults()
                 if self._schedule:  # stop at the step a scheduled fault starts before
                     k = min(k, -(-(self._schedule[0].onset_us - self.time_us) // self._dt_us))
-            made = advance_kernel(
-                ws, self._p, self.wind.gust_ned_m_s, n, steps, k, done, armed, gusty, self._dt_s,
-                v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s, self._gust_a, self._gust_c,
-                mean[0], mean[1], mean[2],
-            )  # fmt: skip
+            made = advance_kernel(ws, self._p, n, steps, k, done, armed, gusty)
             self.time_us += made * self._dt_us
             done += made
             if ws[o_st + ST_TOUCHDOWN] > 0.5:
                 self._touchdown()
-        self._contact = bool(ws[o_st + ST_CONTACT] > 0.5)
-        self.battery.update_w3(float(ws[o_st + ST_W3]), self.frame_period_us * 1e-6)
+        self._contact = ws.item(o_st + ST_CONTACT) > 0.5
         self.frames += 1
 
     def _touchdown(self) -> None:
@@ -438,6 +516,7 @@ def warm_up(sim: Simulator) -> float:
         scratch.advance(ActuatorCommand(scratch.time_us, (0.5,) * n, armed))
     scratch.sensor_frame()
     scratch.battery.update(scratch.state_array[physics.IDX_ROTOR :], 0.0)
+    isa_altitude_m(1000.0)  # (a barometer GARBAGE fault's altitude, from Python)
     return time.perf_counter() - t0
 
 
