@@ -127,8 +127,7 @@ def codec_us(start: Simulator, cmds: list[ActuatorCommand]) -> tuple[float, floa
         for cmd, p in zip(cmds, pkts, strict=True):
             server._awaited_us = cmd.time_us
             server._cmd = None
-            for m in server._parse(p):
-                server._handle(m, ("127.0.0.1", 1))
+            server._receive(p, ("127.0.0.1", 1))
             assert server._cmd is not None
         dec = (time.perf_counter() - t0) / len(pkts) * 1e6
     finally:

@@ -219,6 +219,7 @@ class SimServer:
                 raise
             self.ctl_sock.setblocking(False)
             self.control_port = self.ctl_sock.getsockname()[1]
+        self._socks = [self.sock] if self.ctl_sock is None else [self.sock, self.ctl_sock]  # what poll() waits on
 
     # ---- control --------------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -286,10 +287,6 @@ class SimServer:
         self._out.append(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
 
-    def _send_values(self, msgid: int, values: tuple[object, ...]) -> None:
-        """Pack a hot message from its flat values (fieldnames order) into the outgoing datagram."""
-        self._out.append(self.codec.encode(msgid, values))
-
     def _flush(self) -> None:
         """Send the packed messages as one UDP datagram (whole MAVLink packets, in order)."""
         if self.peer is not None and self._out:
@@ -303,21 +300,40 @@ class SimServer:
         HIL_STATE_QUATERNION (if ``truth``), BATTERY_STATUS, ESC_STATUS and HEARTBEAT (when
         due), then HIL_SENSOR, which closes the frame."""
         mav = self.mav
+        codec = self.codec
+        encode = codec.pack if codec.can_pack() else codec.encode  # (signing: pymavlink packs)
+        out = self._out
         if f.gps is not None:
             g = f.gps
             vn, ve, vd = g.vel_ned_m_s
             ground = math.hypot(vn, ve)
             cog = 65535 if ground < 0.2 else int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100)) % 36000
-            self._send_values(
-                ID_HIL_GPS,
-                (
-                    g.time_us, g.fix_type, _i32(g.lat_deg * 1e7), _i32(g.lon_deg * 1e7), _i32(g.alt_msl_m * 1000),
-                    _u16(g.eph_m * 100), _u16(g.epv_m * 100), _u16(ground * 100),
-                    _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), cog, min(g.satellites_visible, 255), 0, 0,
-                ),
+            out.append(
+                encode(
+                    ID_HIL_GPS,
+                    (
+                        g.time_us, g.fix_type, _i32(g.lat_deg * 1e7), _i32(g.lon_deg * 1e7), _i32(g.alt_msl_m * 1000),
+                        _u16(g.eph_m * 100), _u16(g.epv_m * 100), _u16(ground * 100),
+                        _i16(vn * 100), _i16(ve * 100), _i16(vd * 100), cog, min(g.satellites_visible, 255), 0, 0,
+                    ),
+                )
             )  # fmt: skip
         if truth:
-            self._send_truth(f)
+            # HIL_STATE_QUATERNION from the GroundTruth's values
+            t_us, quat, omega, _pos, (vx, vy, vz), (fx, fy, fz), lat, lon, alt = f.truth_values
+            air = _u16(math.sqrt(vx * vx + vy * vy + vz * vz) * 100)
+            g_mg = 1000.0 / 9.80665  # mG per m/s^2
+            out.append(
+                encode(
+                    ID_HIL_STATE_QUATERNION,
+                    (
+                        t_us, *quat, *omega,
+                        _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
+                        _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), air, air,
+                        _i16(fx * g_mg), _i16(fy * g_mg), _i16(fz * g_mg),
+                    ),
+                )
+            )  # fmt: skip
         if f.battery is not None:
             b = f.battery
             volts = [min(int(round(b.voltage_v * 1000)), 65534)] + [65535] * 9
@@ -340,36 +356,22 @@ class SimServer:
                 rpm = [_i32(r) for r in e.rpm[start : start + 4]]
                 amps = [float(a) for a in e.current_a[start : start + 4]]
                 pad = 4 - len(rpm)
-                self._send_values(
-                    MSG_ID_ESC_STATUS,
-                    (
-                        start, e.time_us, *rpm, *[0] * pad, *[e.voltage_v] * (4 - pad), *[0.0] * pad,
-                        *amps, *[0.0] * pad,
-                    ),
+                out.append(
+                    encode(
+                        MSG_ID_ESC_STATUS,
+                        (
+                            start, e.time_us, *rpm, *[0] * pad, *[e.voltage_v] * (4 - pad), *[0.0] * pad,
+                            *amps, *[0.0] * pad,
+                        ),
+                    )
                 )  # fmt: skip
         if heartbeat:
             self._send(mav.heartbeat_encode(MAV_TYPE_GENERIC, MAV_AUTOPILOT_INVALID, 0, 0, 0))
         # HIL_SENSOR last: it closes the frame (what came before it belongs to the same time)
         t_us, accel, gyro, mag, pres, palt, temp, fields = f.imu_values  # (ImuFrame's fields)
-        self._send_values(
-            ID_HIL_SENSOR, (t_us, *accel, *gyro, *mag, pres, 0.0, palt, temp, fields, 0)
-        )  # fmt: skip
+        out.append(encode(ID_HIL_SENSOR, (t_us, *accel, *gyro, *mag, pres, 0.0, palt, temp, fields, 0)))
         self._flush()
         self.stats.frames_sent += 1
-
-    def _send_truth(self, f: SensorFrame) -> None:
-        t_us, quat, omega, _pos, (vx, vy, vz), (fx, fy, fz), lat, lon, alt = f.truth_values  # (GroundTruth's)
-        air = math.sqrt(vx * vx + vy * vy + vz * vz)
-        g = 1000.0 / 9.80665  # mG per m/s^2
-        self._send_values(
-            ID_HIL_STATE_QUATERNION,
-            (
-                t_us, *quat, *omega,
-                _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000),
-                _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), _u16(air * 100), _u16(air * 100),
-                _i16(fx * g), _i16(fy * g), _i16(fz * g),
-            ),
-        )  # fmt: skip
 
     # ---- receiving ------------------------------------------------------------------------
     def _parse(self, data: bytes) -> list[mavlink2.MAVLink_message | Unpacked]:
@@ -499,15 +501,14 @@ class SimServer:
         n = self.sim.vehicle.n_rotors
         return ActuatorCommand(
             int(v[_ACT_TIME]),
-            tuple(float(c) for c in v[_ACT_CONTROLS : _ACT_CONTROLS + n]),
+            tuple(map(float, v[_ACT_CONTROLS : _ACT_CONTROLS + n])),
             bool(v[_ACT_MODE] & MAV_MODE_FLAG_SAFETY_ARMED),
         )
 
     def poll(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for datagrams and handle all that are queued."""
-        socks = [self.sock] if self.ctl_sock is None else [self.sock, self.ctl_sock]
         try:
-            r, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
+            r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
         except (InterruptedError, ValueError):
             return
         if not r:
@@ -521,15 +522,29 @@ class SimServer:
                 self._on_control(data, addr)
             if self.sock not in r:
                 return
+        recv = self.sock.recvfrom
         for _ in range(256):
             try:
-                data, addr = self.sock.recvfrom(65535)
+                data, addr = recv(65535)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 return  # e.g. ICMP port unreachable from a previous send (Linux reports it here)
-            for m in self._parse(data):
-                self._handle(m, addr)
+            self._receive(data, addr)
+
+    def _receive(self, data: bytes, addr: tuple[str, int]) -> None:
+        """Handle one datagram. The usual one, a single unsigned hot packet (the frame's
+        HIL_ACTUATOR_CONTROLS), is unpacked straight away: what :meth:`_parse` would return for it,
+        with the same counters."""
+        mav = self.mav
+        u = self.codec.unpack(data)  # (None unless the datagram is exactly one good hot packet)
+        if u is not None and not mav.buf_len():
+            mav.total_bytes_received += len(data)
+            mav.total_packets_received += 1
+            self._handle(u, addr)
+            return
+        for m in self._parse(data):
+            self._handle(m, addr)
 
     # ---- main loop ------------------------------------------------------------------------
     def run(self) -> str:
@@ -705,21 +720,24 @@ class SimServer:
         return s
 
 
-def _clamp_int(x: float, lo: int, hi: int) -> int:
-    """Round to int and clamp into the field's range (NaN -> 0): a MAVLink field never overflows."""
+# Round half away from zero to int and clamp into the field's range (NaN -> 0): a MAVLink field
+# never overflows. One function per range (one Python call per value: a frame converts ~15).
+def _i32(x: float) -> int:
     if x != x:
         return 0
     i = int(x + 0.5) if x >= 0 else -int(0.5 - x)
-    return lo if i < lo else hi if i > hi else i
-
-
-def _i32(x: float) -> int:
-    return _clamp_int(x, -2147483648, 2147483647)
+    return -2147483648 if i < -2147483648 else 2147483647 if i > 2147483647 else i
 
 
 def _i16(x: float) -> int:
-    return _clamp_int(x, -32768, 32767)
+    if x != x:
+        return 0
+    i = int(x + 0.5) if x >= 0 else -int(0.5 - x)
+    return -32768 if i < -32768 else 32767 if i > 32767 else i
 
 
 def _u16(x: float) -> int:
-    return _clamp_int(x, 0, 65534)
+    if x != x:
+        return 0
+    i = int(x + 0.5) if x >= 0 else -int(0.5 - x)
+    return 0 if i < 0 else 65534 if i > 65534 else i
