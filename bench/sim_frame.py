@@ -198,7 +198,7 @@ def udp_lockstep(vehicle: str, wall_s: float) -> dict[str, float]:
 
 def _trace(pair: InProcessPair, end_s: float, land_s: float) -> dict[str, np.ndarray]:
     """Fly ``pair`` to ``end_s`` (landing commanded at ``land_s``), storing every frame."""
-    xs, imus, trs, cmds = [], [], [], []
+    xs, imus, trs, cmds, fixes, escs = [], [], [], [], [], []
     while pair.t_s < end_s:
         if abs(pair.t_s - land_s) < 1e-9:
             pair.command(21)  # MAV_CMD_NAV_LAND: the touchdown
@@ -212,6 +212,11 @@ def _trace(pair: InProcessPair, end_s: float, land_s: float) -> dict[str, np.nda
         )  # fmt: skip
         t = fr.truth
         trs.append((*t.quat_wxyz, *t.pos_ned_m, *t.vel_ned_m_s, *t.accel_frd_m_s2, t.lat_deg, t.lon_deg))
+        if fr.gps is not None:
+            g = fr.gps
+            fixes.append((g.time_us, g.lat_deg, g.lon_deg, g.alt_msl_m, *g.vel_ned_m_s))
+        if fr.esc is not None:
+            escs.append((fr.esc.time_us, *fr.esc.rpm, *fr.esc.current_a, fr.esc.voltage_v))
         pair.step()
         xs.append(pair.sim.state_array)
         cmds.append(pair.ap.speed_cmd)
@@ -220,6 +225,8 @@ def _trace(pair: InProcessPair, end_s: float, land_s: float) -> dict[str, np.nda
         "imu": np.array(imus),
         "truth": np.array(trs),
         "cmd": np.array(cmds, dtype=float),
+        "gps": np.array(fixes, dtype=float),
+        "esc": np.array(escs, dtype=float),
         "summary_t": np.array([e.time_us for e in pair.sim.fault_events], dtype=float),
         "touchdown": np.array(
             [(d.time_us, d.vertical_speed_m_s, d.horizontal_speed_m_s, d.tilt_deg) for d in pair.sim.touchdowns],

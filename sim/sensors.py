@@ -240,7 +240,7 @@ class Sensors:
             (0.0, 0.0, 0.0),
             (0.0, 0.0, 0.0),
         )  # the last values sent as updated: gyro, accel, mag, baro (what a STUCK sensor repeats)
-        self._gps_walk = np.zeros(3)
+        self._gps_walk = [0.0, 0.0, 0.0]  # the GPS position's random walk NED [m]
         self._last_gps: GpsFix | None = None
         self.next_gps_us = 0
 
@@ -316,18 +316,22 @@ class Sensors:
         self.next_gps_us += g.period_us
         while self.next_gps_us <= time_us:  # (after a long pause) keep the schedule
             self.next_gps_us += g.period_us
-        pos = x[IDX_POS : IDX_POS + 3].copy()
-        vel = x[IDX_VEL : IDX_VEL + 3].copy()
+        xs = x[: IDX_VEL + 3].tolist()  # (a few floats: plain Python is cheaper than numpy here)
+        pos = xs[IDX_POS : IDX_POS + 3]
+        vel = xs[IDX_VEL : IDX_VEL + 3]
         if self._noise:
-            n = self._rng.standard_normal(9)
+            n = self._rng.standard_normal(9).tolist()
+            walk = self._gps_walk
             if g.walk_m_per_sqrt_s > 0.0:
                 # bounded random walk: Gauss-Markov with a long time constant
                 tau = (g.walk_limit_m / g.walk_m_per_sqrt_s) ** 2 if g.walk_limit_m > 0 else 1e9
                 a = math.exp(-dt_s / tau)
-                self._gps_walk = a * self._gps_walk + g.walk_m_per_sqrt_s * math.sqrt(dt_s) * n[6:9]
-            sig = np.array([g.horiz_noise_m, g.horiz_noise_m, g.vert_noise_m])
-            pos = pos + self._gps_walk + sig * n[0:3]
-            vel = vel + g.vel_noise_m_s * n[3:6]
+                c = g.walk_m_per_sqrt_s * math.sqrt(dt_s)
+                walk = self._gps_walk = [a * walk[i] + c * n[6 + i] for i in range(3)]
+            h, v = g.horiz_noise_m, g.vert_noise_m
+            pos = [pos[0] + walk[0] + h * n[0], pos[1] + walk[1] + h * n[1], pos[2] + walk[2] + v * n[2]]
+            vn = g.vel_noise_m_s
+            vel = [vel[0] + vn * n[3], vel[1] + vn * n[4], vel[2] + vn * n[5]]
         mode = faults.sensor(FailureUnit.SENSOR_GPS)
         if mode == FailureType.OFF:
             return None
@@ -346,19 +350,9 @@ class Sensors:
             )
         else:
             if mode == FailureType.GARBAGE:
-                pos = self._rng.uniform(-1000.0, 1000.0, 3)
-                vel = self._rng.uniform(-30.0, 30.0, 3)
-            lat, lon, alt = self.geo.to_geodetic(float(pos[0]), float(pos[1]), float(pos[2]))
-            fix = GpsFix(
-                time_us=time_us,
-                lat_deg=lat,
-                lon_deg=lon,
-                alt_msl_m=alt,
-                vel_ned_m_s=_t3(vel),
-                eph_m=g.eph_m,
-                epv_m=g.epv_m,
-                fix_type=g.fix_type,
-                satellites_visible=g.satellites,
-            )
+                pos = self._rng.uniform(-1000.0, 1000.0, 3).tolist()
+                vel = self._rng.uniform(-30.0, 30.0, 3).tolist()
+            lat, lon, alt = self.geo.to_geodetic(pos[0], pos[1], pos[2])
+            fix = GpsFix(time_us, lat, lon, alt, (vel[0], vel[1], vel[2]), g.eph_m, g.epv_m, g.fix_type, g.satellites)
         self._last_gps = fix
         return fix

@@ -189,13 +189,40 @@ class SensorFrame:
 
     @property
     def imu(self) -> ImuFrame:
-        """The HIL_SENSOR record."""
-        return ImuFrame(*self.imu_values)
+        """The HIL_SENSOR record (``ImuFrame(*imu_values)``, made without the frozen ``__init__``'s
+        eight ``object.__setattr__`` calls: the in-process pair builds one per frame)."""
+        r = object.__new__(ImuFrame)
+        d = r.__dict__
+        (
+            d["time_us"],
+            d["accel_frd_m_s2"],
+            d["gyro_frd_rad_s"],
+            d["mag_frd_gauss"],
+            d["abs_pressure_hpa"],
+            d["pressure_alt_m"],
+            d["temperature_degc"],
+            d["fields_updated"],
+        ) = self.imu_values
+        return r
 
     @property
     def truth(self) -> GroundTruth:
-        """The HIL_STATE_QUATERNION record (ground truth)."""
-        return GroundTruth(*self.truth_values)
+        """The HIL_STATE_QUATERNION record, the ground truth (``GroundTruth(*truth_values)``, made
+        as :attr:`imu`)."""
+        r = object.__new__(GroundTruth)
+        d = r.__dict__
+        (
+            d["time_us"],
+            d["quat_wxyz"],
+            d["omega_frd_rad_s"],
+            d["pos_ned_m"],
+            d["vel_ned_m_s"],
+            d["accel_frd_m_s2"],
+            d["lat_deg"],
+            d["lon_deg"],
+            d["alt_msl_m"],
+        ) = self.truth_values
+        return r
 
 
 @dataclass(frozen=True)
