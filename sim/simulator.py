@@ -389,17 +389,19 @@ class Simulator:
     def esc_reading(self, time_us: int) -> EscReading:
         """What the ESCs measure now: the true rotor speeds (a stopped rotor reads ~0 rpm) and
         motor currents, plus noise from the ESC generator (none when ``config.noise`` is off)."""
-        w = [abs(v) for v in self._x[physics.IDX_ROTOR :].tolist()]  # 4-8 floats: plain Python is cheapest
+        n = self._n
+        o = self._o_x + physics.IDX_ROTOR
+        w = [abs(v) for v in self._ws[o : o + n].tolist()]  # 4-8 floats: plain Python is cheapest
         k = self.battery.motor_current_per_w3()
         if self.config.noise:
             c = self.config.esc
-            e = self._esc_rng.standard_normal(2 * self._n).tolist()
-            n = self._n
-            rpm = tuple(max(0.0, w[i] * RAD_S_TO_RPM + c.rpm_noise_std * e[i]) for i in range(n))
-            amps = tuple(max(0.0, k * w[i] ** 3 + c.current_noise_std_a * e[n + i]) for i in range(n))
+            e = self._esc_rng.standard_normal(2 * n).tolist()
+            rs, cs = c.rpm_noise_std, c.current_noise_std_a
+            rpm = tuple([max(0.0, w[i] * RAD_S_TO_RPM + rs * e[i]) for i in range(n)])
+            amps = tuple([max(0.0, k * w[i] ** 3 + cs * e[n + i]) for i in range(n)])
         else:
-            rpm = tuple(v * RAD_S_TO_RPM for v in w)
-            amps = tuple(k * v**3 for v in w)
+            rpm = tuple([v * RAD_S_TO_RPM for v in w])
+            amps = tuple([k * v**3 for v in w])
         return EscReading(time_us, rpm, amps, self.battery.voltage_v)
 
     def advance(self, cmd: ActuatorCommand) -> None:
