@@ -153,10 +153,12 @@ def profile(start: Simulator, cmds: list[ActuatorCommand], top: int) -> list[tup
     return rows[:top]
 
 
-def _cpu_s(pid: int) -> float:
-    """utime + stime of a process so far [s] (Linux /proc)."""
+def _cpu_s(pid: int) -> tuple[float, float]:
+    """(utime, stime) of a process so far [s] (Linux /proc): user (Python, kernels) and system
+    (socket calls, waking up) CPU time."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tick, int(fields[12]) / tick
 
 
 def udp_lockstep(vehicle: str, wall_s: float) -> dict[str, float]:
@@ -172,7 +174,7 @@ def udp_lockstep(vehicle: str, wall_s: float) -> dict[str, float]:
         try:
             gcs.takeoff_to(3.0)
             pids = {name: proc.pid for name, proc in pair.procs.procs.items()}
-            start: tuple[float, float, dict[str, float]] | None = None
+            start: tuple[float, float, dict[str, tuple[float, float]]] | None = None
             last = (0.0, 0.0)
             end = time.monotonic() + wall_s
             while time.monotonic() < end:
@@ -192,7 +194,11 @@ def udp_lockstep(vehicle: str, wall_s: float) -> dict[str, float]:
         frames = sim_s / 0.004
         out = {"sim s": sim_s, "wall s": wall, "RTF": sim_s / wall}
         for k in pids:
-            out[f"{k} CPU us/frame"] = (cpu1[k] - start[2][k]) / frames * 1e6
+            user = (cpu1[k][0] - start[2][k][0]) / frames * 1e6
+            system = (cpu1[k][1] - start[2][k][1]) / frames * 1e6
+            out[f"{k} CPU us/frame"] = user + system
+            out[f"{k} user us/frame"] = user
+            out[f"{k} system us/frame"] = system
         return out
 
 
@@ -321,7 +327,8 @@ def tables(args: argparse.Namespace) -> None:
         for k, v in r.items():
             if k.endswith("CPU us/frame"):
                 total += v
-                print(f"  {k:<36} {v:8.1f}")
+                user, system = r[k.replace("CPU", "user")], r[k.replace("CPU", "system")]
+                print(f"  {k:<36} {v:8.1f}   (user {user:.1f}, system {system:.1f})")
         print(f"  CPU-bound real-time factor (4 ms / both processes' CPU per frame): {4000.0 / total:.1f}x")
 
 
