@@ -56,6 +56,7 @@ commands (:data:`MAX_PENDING_COMMANDS`) are bounded whatever the traffic.
 from __future__ import annotations
 
 import contextlib
+import heapq
 import logging
 import math
 import socket
@@ -93,6 +94,7 @@ from autopilot.signing import (
     signature_valid,
     timestamp_from_unix,
 )
+from ftc_common.hil_codec import MessagePacker
 from ftc_common.messages import GroundTruth
 from ftc_common.px4 import API_PORT, AUTOPILOT_COMPID, AUTOPILOT_SYSID, GCS_PORT
 
@@ -139,6 +141,10 @@ SENSOR_HEALTH_BITS = 0x1 | 0x2 | 0x4 | 0x8 | 0x20  # gyro, accel, mag, baro, GPS
 MAX_RECENT_COMMANDS = 1024  # command-retry cache entries (oldest dropped first)
 EXPIRE_EVERY_S = 0.1  # wall s between expiry passes (clients, retry cache, pending commands)
 MAX_PENDING_COMMANDS = 64  # commands awaiting the simulator's answer (further ones: TEMPORARILY_REJECTED)
+# the telemetry due at one frame goes to each peer in datagrams of whole MAVLink packets up to
+# this size (as ArduPilot's UDP links do; a MAVLink 2 packet is at most 280 bytes)
+MAX_DATAGRAM_BYTES = 1200
+_STREAM_ORDER = {msg_id: i for i, msg_id in enumerate(streams.STREAMS)}
 
 
 class LinkEvent(Enum):
@@ -208,6 +214,9 @@ class _Peer:
     param_queue: deque[int] = field(default_factory=deque)
     param_target: tuple[int, int] = (0, 0)
     seq: int = 0
+    # the streams' next due times as a heap of (due us, msg id) (-1: at the next service), built
+    # from intervals_us / next_due_us when None (a new peer, an interval set, a restart)
+    schedule: list[tuple[int, int]] | None = None
 
 
 @dataclass
@@ -338,6 +347,7 @@ class GcsLink:
         self._rx = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
         self._rx.robust_parsing = True
         self._tx = M.MAVLink(None, srcSystem=self.sysid, srcComponent=self.compid)
+        self._packer = MessagePacker(self._tx)  # pymavlink's bytes, packed faster (ftc_common/hil_codec)
 
         self._peers: dict[Address, _Peer] = {}
         self._remote = remote
@@ -520,6 +530,7 @@ class GcsLink:
         if time_us < self._sim_us:  # simulation restarted: restart the schedules
             for p in self._peers.values():
                 p.next_due_us.clear()
+                p.schedule = None
             self._next_any_us = 0
         self._sim_us = int(time_us)
         if time_us < self._next_any_us:
@@ -538,26 +549,50 @@ class GcsLink:
             if not (peer.permanent or peer.verified) and not self._unverified_budget(0):
                 next_any = min(next_any, time_us + 20_000)  # look again when the budget refilled
                 continue
-            for msg_id, sdef in streams.STREAMS.items():
-                interval = peer.intervals_us.get(msg_id, sdef.default_interval_us)
-                if interval <= 0:
-                    continue
-                due = peer.next_due_us.get(msg_id)
-                if due is not None and time_us < due:
-                    next_any = min(next_any, due)
-                    continue
-                if due is None or time_us - due >= interval:
-                    peer.next_due_us[msg_id] = time_us + interval
-                else:
-                    peer.next_due_us[msg_id] = due + interval
-                next_any = min(next_any, peer.next_due_us[msg_id])
+            due_ids = self._due_streams(peer, time_us)
+            heap = peer.schedule
+            if heap:
+                next_any = min(next_any, heap[0][0])
+            if not due_ids:
+                continue
+            out: list[bytes] = []
+            for msg_id in due_ids:
                 first = msg_id not in built
                 if first:
                     built[msg_id] = self._build(msg_id, snap)
                 for m in built[msg_id]:
-                    self._send(m, peer, tap=first)
+                    self._send(m, peer, tap=first, batch=out)
+            self._flush(peer, out)
         self._next_any_us = next_any
         self._pump_params()
+
+    def _due_streams(self, peer: _Peer, time_us: int) -> list[int]:
+        """The streams due for ``peer`` at ``time_us`` (in :data:`streams.STREAMS` order), each
+        rescheduled one interval on (from its previous due time while that keeps it ahead of now,
+        else from now)."""
+        heap = peer.schedule
+        if heap is None:
+            heap = peer.schedule = []
+            for msg_id, sdef in streams.STREAMS.items():
+                if peer.intervals_us.get(msg_id, sdef.default_interval_us) > 0:
+                    heap.append((peer.next_due_us.get(msg_id, -1), msg_id))
+            heapq.heapify(heap)
+        due_ids: list[int] = []
+        while heap and heap[0][0] <= time_us:
+            _, msg_id = heapq.heappop(heap)
+            due_ids.append(msg_id)
+        if not due_ids:
+            return due_ids
+        intervals, next_due = peer.intervals_us, peer.next_due_us
+        for msg_id in due_ids:
+            interval = intervals.get(msg_id, streams.STREAMS[msg_id].default_interval_us)
+            due = next_due.get(msg_id)
+            nd = time_us + interval if due is None or time_us - due >= interval else due + interval
+            next_due[msg_id] = nd
+            heapq.heappush(heap, (nd, msg_id))
+        if len(due_ids) > 1:
+            due_ids.sort(key=_STREAM_ORDER.__getitem__)
+        return due_ids
 
     def send_statustext(self, st: StatusText) -> None:
         """Send ``st`` to every peer, split into 50-character chunks if longer."""
@@ -916,6 +951,7 @@ class GcsLink:
             else:
                 peer.intervals_us[msg_id] = max(1, int(p2))
             peer.next_due_us.pop(msg_id, None)
+            peer.schedule = None
             return AckResult.ACCEPTED
         if cmd == CMD_GET_MESSAGE_INTERVAL:
             interval = peer.intervals_us.get(msg_id, sdef.default_interval_us)
@@ -1114,11 +1150,14 @@ class GcsLink:
         self._unver_tokens = tokens
         return tokens > nbytes
 
-    def _send(self, m: MAVLink_message, peer: _Peer, tap: bool = True, budget: bool = True) -> None:
+    def _send(
+        self, m: MAVLink_message, peer: _Peer, tap: bool = True, budget: bool = True, batch: list[bytes] | None = None
+    ) -> None:
         """Encode ``m`` with the peer's sequence number and send it; ``tap`` also hands the
         packet to the tap hook (once per message when the same message goes to several peers).
         To an unverified client the message is sent only within the byte budget (``budget``
-        False: exempt, for one-for-one replies such as COMMAND_ACK)."""
+        False: exempt, for one-for-one replies such as COMMAND_ACK). With ``batch`` the packet is
+        added to it instead, to go out with the others in one datagram (:meth:`_flush`)."""
         unverified = budget and not (peer.permanent or peer.verified)
         if unverified and not self._unverified_budget(0):  # spent: do not even encode it
             self._counts["tx_unverified_dropped"] += 1
@@ -1127,7 +1166,7 @@ class GcsLink:
             return
         self._tx.seq = peer.seq
         try:
-            buf = m.pack(self._tx)
+            buf = self._packer.pack(m)
         except Exception:
             self._counts["tx_errors"] += 1
             log.exception("%s link: cannot encode %s", self.name, m.get_type())
@@ -1137,11 +1176,28 @@ class GcsLink:
         peer.seq = (peer.seq + 1) % 256
         if tap:
             self._tap(buf)
+        if batch is not None:
+            if batch and sum(map(len, batch)) + len(buf) > MAX_DATAGRAM_BYTES:
+                self._flush(peer, batch)
+            batch.append(buf)
+            return
         try:
             self._sock.sendto(buf, peer.addr)
             self._counts["tx"] += 1
         except OSError:
             self._counts["tx_errors"] += 1
+
+    def _flush(self, peer: _Peer, batch: list[bytes]) -> None:
+        """Send the packets in ``batch`` to ``peer`` as one datagram (whole MAVLink packets, in
+        order; counted per message) and empty it."""
+        if not batch:
+            return
+        try:
+            self._sock.sendto(batch[0] if len(batch) == 1 else b"".join(batch), peer.addr)
+            self._counts["tx"] += len(batch)
+        except OSError:
+            self._counts["tx_errors"] += len(batch)
+        batch.clear()
 
     def _statustext_msgs(self, st: StatusText) -> list[MAVLink_message]:
         self._statustext_id = self._statustext_id % 65535 + 1

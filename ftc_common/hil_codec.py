@@ -25,7 +25,7 @@ import os
 import struct
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from operator import itemgetter
+from operator import attrgetter, itemgetter
 from typing import Any, NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -153,6 +153,104 @@ def message_from_values(cls: type[mavlink2.MAVLink_message], values: Sequence[An
     return cls(*args)
 
 
+def _frame(payload: bytes, seq: int, mav: mavlink2.MAVLink, id_low: int, id_high: int, crc_extra: bytes) -> bytes:
+    """One unsigned MAVLink 2 packet around ``payload`` (trailing zero bytes stripped, as pymavlink's
+    ``MAVLink_message._pack``), from ``mav``'s system and component, with sequence number ``seq``."""
+    payload = payload.rstrip(b"\x00") or payload[:1]
+    body = _HEADER.pack(MAGIC_V2, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, id_low, id_high) + payload
+    return body + _CRC.pack(x25(body[1:] + crc_extra))
+
+
+class _ObjectLayout:
+    """How to read the wire-order payload values out of one pymavlink message class's objects
+    (the attributes its generated ``pack`` reads: ``_NAME_raw`` for a char field where the class
+    keeps one, each array expanded)."""
+
+    __slots__ = ("get", "lengths", "packer", "crc_extra", "id_low", "id_high")
+
+    def __init__(self, m: mavlink2.MAVLink_message) -> None:
+        cls = type(m)
+        attrs = []
+        lengths = []
+        for name in cls.ordered_fieldnames:
+            i = cls.fieldnames.index(name)
+            raw = f"_{name}_raw"
+            if cls.fieldtypes[i] == "char":
+                attrs.append(raw if hasattr(m, raw) else name)
+                lengths.append(0)  # one struct value ("10s")
+            else:
+                attrs.append(name)
+                lengths.append(int(cls.array_lengths[cls.ordered_fieldnames.index(name)]))
+        self.get = attrgetter(*attrs)
+        self.lengths = tuple(lengths) if any(lengths) or len(attrs) == 1 else ()
+        self.packer: struct.Struct = cls.unpacker
+        self.crc_extra = bytes([cls.crc_extra])
+        self.id_low = cls.id & 0xFFFF
+        self.id_high = cls.id >> 16
+
+    def payload(self, m: mavlink2.MAVLink_message) -> bytes:
+        raw = self.get(m)
+        if not self.lengths:
+            return self.packer.pack(*raw)
+        if len(self.lengths) == 1:
+            raw = (raw,)
+        flat: list[Any] = []
+        for v, n in zip(raw, self.lengths, strict=True):
+            if n:
+                flat.extend(v[:n])
+            else:
+                flat.append(v)
+        return self.packer.pack(*flat)
+
+
+class MessagePacker:
+    """Packs pymavlink message objects of any class into the bytes their own ``pack(mav)`` gives
+    (MAVLink 2, ``mav``'s current sequence number, which is not advanced: as ``pack``), without
+    pymavlink's per-call header object and Python CRC loop. Each class's layout is learnt from its
+    first message and checked against pymavlink's own bytes for it; a class whose bytes differ
+    (or that cannot be read so), a signing link and MAVLink 1 are packed by pymavlink."""
+
+    def __init__(self, mav: mavlink2.MAVLink) -> None:
+        self.mav = mav
+        self._layouts: dict[type, _ObjectLayout | None] = {}
+
+    def pack(self, m: mavlink2.MAVLink_message) -> bytes:
+        mav = self.mav
+        if mav.signing.sign_outgoing or float(mavlink2.WIRE_PROTOCOL_VERSION) != 2.0:
+            return bytes(m.pack(mav))
+        cls = type(m)
+        lay = self._layouts.get(cls, _UNKNOWN)
+        if lay is _UNKNOWN:
+            return self._learn(m)
+        if lay is None:
+            return bytes(m.pack(mav))
+        assert isinstance(lay, _ObjectLayout)
+        return _frame(lay.payload(m), mav.seq, mav, lay.id_low, lay.id_high, lay.crc_extra)
+
+    def _learn(self, m: mavlink2.MAVLink_message) -> bytes:
+        """The first message of its class: pymavlink packs it; the layout is kept if it gives the same bytes."""
+        mav = self.mav
+        ref = bytes(m.pack(mav))
+        lay: _ObjectLayout | None
+        try:
+            lay = _ObjectLayout(m)
+            if _frame(lay.payload(m), mav.seq, mav, lay.id_low, lay.id_high, lay.crc_extra) != ref:
+                lay = None
+        except Exception:
+            lay = None
+        self._layouts[type(m)] = lay
+        return ref
+
+    def fast_classes(self) -> list[str]:
+        """The message names packed here so far (the others went to pymavlink)."""
+        return sorted(
+            str(getattr(cls, "msgname", cls.__name__)) for cls, lay in self._layouts.items() if lay is not None
+        )
+
+
+_UNKNOWN: Any = object()
+
+
 class Unpacked(NamedTuple):
     """One message unpacked by :meth:`MessageCodec.unpack`."""
 
@@ -197,15 +295,9 @@ class MessageCodec:
         next sequence number (the sequence advances as with pymavlink's ``send``)."""
         lay = self.layouts[msgid]
         mav = self.mav
-        payload = lay.packer.pack(*lay.to_wire(values))
-        payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2: trailing zeros stripped
         seq = mav.seq
-        header = _HEADER.pack(
-            MAGIC_V2, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, lay.id_low, lay.id_high
-        )
-        body = header + payload
         mav.seq = (seq + 1) % 256
-        return body + _CRC.pack(x25(body[1:] + lay.crc_extra))
+        return _frame(lay.packer.pack(*lay.to_wire(values)), seq, mav, lay.id_low, lay.id_high, lay.crc_extra)
 
     def unpack(self, pkt: bytes | bytearray) -> Unpacked | None:
         """The message in the whole packet ``pkt``, or None when pymavlink has to decode it
@@ -231,6 +323,7 @@ class MessageCodec:
 
 __all__ = [
     "MessageCodec",
+    "MessagePacker",
     "MessageLayout",
     "Unpacked",
     "field_index",
