@@ -27,6 +27,7 @@ import logging
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
@@ -323,6 +324,9 @@ class AutopilotProcess:
         """MISSION_ITEM_REACHED for each item reached, then the last one again every simulated
         second, :data:`REACHED_RESENDS` times (PX4, for lossy links); MISSION_CURRENT at once on
         a change (and at 1 Hz as a stream)."""
+        nav = self.core.commander.nav
+        if not nav.reached and not nav.current_changed and self._reached_resend is None:
+            return  # nothing to tell (most frames)
         reached, changed = self.core.drain_mission_events()
         msgs = [mission_item_reached_msg(seq) for seq in reached]
         if reached:
@@ -389,6 +393,7 @@ class AutopilotProcess:
         link_fds = [link.filenos() for link in self.links]
         others = [fd for fds in link_fds for fd in fds]
         sim_fd = sim.fileno()
+        no_fds: list[int] = []
         last_hello = 0.0
         last_poll = 0.0
         last_link_poll = 0.0
@@ -408,17 +413,18 @@ class AutopilotProcess:
                 sim.hello()
                 last_hello = wall
             links_due = wall - last_link_poll >= LINK_MIN_POLL_S
-            readable = sim.wait_readable(0.05 if links_due else LINK_MIN_POLL_S, others if links_due else [])
+            readable = sim.wait_readable(0.05 if links_due else LINK_MIN_POLL_S, others if links_due else no_fds)
             wall = time.monotonic()
             # a link is read when select() says it has data; every LINK_HOUSEKEEPING_S of wall
             # time all are polled anyway (expiry of clients / pending commands, parameter pump)
             housekeeping = wall - last_poll >= LINK_HOUSEKEEPING_S
             if housekeeping:
                 last_poll = wall
-            for link, fds in zip(self.links, link_fds, strict=True):
-                if housekeeping or any(fd in readable for fd in fds):
-                    link.poll(wall)
-                    last_link_poll = wall
+            if housekeeping or len(readable) > (sim_fd in readable):  # a link's socket has data
+                for link, fds in zip(self.links, link_fds, strict=True):
+                    if housekeeping or any(fd in readable for fd in fds):
+                        link.poll(wall)
+                        last_link_poll = wall
             # forwarded commands go out as soon as they are accepted (also while the simulator holds
             # its clock), so that the simulator applies them before it steps the next frame
             self._forward_sim_requests()
@@ -479,7 +485,7 @@ class AutopilotProcess:
             self.pending_sim.append(req.command)
         core.sim_requests.clear()
 
-    def _complete_sim_acks(self, acks: list[tuple[int, int]]) -> None:
+    def _complete_sim_acks(self, acks: Sequence[tuple[int, int]]) -> None:
         """Ack each GCS command the simulator has now answered, with the simulator's result."""
         for command, result in acks:
             if command in self.pending_sim:

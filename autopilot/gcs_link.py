@@ -370,6 +370,7 @@ class GcsLink:
         self._gcs_hb_sim_us: int = 0
         self._lost = False
         self._param_origin: Address | None = None
+        self._params_queued = False  # some peer has a parameter download queued (PARAM_REQUEST_LIST)
         self.mission = MissionService(mission if mission is not None else SimpleMissionStore())
         params.add_listener(self._on_param_changed)
 
@@ -794,6 +795,7 @@ class GcsLink:
         elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._target_ok(m):
                 peer.param_queue = deque(range(len(self.params)))
+                self._params_queued = True
                 peer.param_target = (m.get_srcSystem(), m.get_srcComponent())
         elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
             if self._target_ok(m):
@@ -1069,6 +1071,9 @@ class GcsLink:
             self._send(msg, peer, tap=i == 0)
 
     def _pump_params(self) -> None:
+        if not self._params_queued:  # nothing queued (most frames): no scan of the peers
+            return
+        self._params_queued = any(p.param_queue for p in self._peers.values())
         for peer in list(self._peers.values()):
             if not peer.param_queue or (not (peer.permanent or peer.verified) and not self._unverified_budget(0)):
                 continue

@@ -50,6 +50,8 @@ _A = field_index(mavlink2.MAVLink_hil_actuator_controls_message)
 _S_TIME, _S_XACC, _S_XGYRO, _S_XMAG = _S["time_usec"], _S["xacc"], _S["xgyro"], _S["xmag"]
 _S_PRES, _S_ALT, _S_TEMP, _S_FIELDS = _S["abs_pressure"], _S["pressure_alt"], _S["temperature"], _S["fields_updated"]
 _A_LEN = max(_A.values()) + 1
+_A_CONTROLS, _A_TIME, _A_MODE = _A["controls"], _A["time_usec"], _A["mode"]
+_NO_ACKS: tuple[tuple[int, int], ...] = ()
 
 
 @dataclass
@@ -203,6 +205,7 @@ class SimLink:
         self.home: tuple[float, float, float] | None = None
         self.raw_hook: list[bytes] | None = None
         self._act_values: list[Any] = [0] * _A_LEN  # HIL_ACTUATOR_CONTROLS values, refilled
+        self._act_n = 16  # controls written by the last send (those after them are 0)
         self._act_values[_A["flags"]] = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 
     def fileno(self) -> int:
@@ -223,11 +226,14 @@ class SimLink:
 
     def send_actuators(self, cmd: ActuatorCommand) -> None:
         v = self._act_values
-        c = _A["controls"]
+        c = _A_CONTROLS
         n = min(16, len(cmd.controls))
-        v[c : c + 16] = [*cmd.controls[:n], *[0.0] * (16 - n)]
-        v[_A["time_usec"]] = cmd.time_us
-        v[_A["mode"]] = (1 | 128) if cmd.armed else 0
+        if n < self._act_n:  # fewer controls than last time (normally never): zero the rest
+            v[c + n : c + 16] = [0.0] * (16 - n)
+        self._act_n = n
+        v[c : c + n] = cmd.controls[:n]
+        v[_A_TIME] = cmd.time_us
+        v[_A_MODE] = (1 | 128) if cmd.armed else 0
         buf = self.codec.encode(MSG_HIL_ACTUATOR_CONTROLS, v)
         try:
             self.sock.sendto(buf, self.addr)
@@ -273,9 +279,12 @@ class SimLink:
                     v = m.values if type(m) is Unpacked else message_values(m)
                     if mid == MSG_HIL_SENSOR:
                         self.held = False
-                        esc = esc_from_values(p.esc) if p.esc else None
+                        esc = None
+                        if p.esc:
+                            esc = esc_from_values(p.esc)
+                            p.esc = []
                         frame = SimFrame(imu_from_values(v), p.gps, p.truth, p.battery, esc)
-                        self._pending = _Pending()
+                        p.gps = p.truth = p.battery = None  # the next frame's pending data
                         self.stats.frames += 1
                     elif mid == MSG_HIL_GPS:
                         p.gps = gps_from_values(v)
@@ -301,11 +310,13 @@ class SimLink:
             if frame is not None:
                 return frame
 
-    def take_acks(self) -> list[tuple[int, int]]:
+    def take_acks(self) -> Sequence[tuple[int, int]]:
         """The simulator's COMMAND_ACKs read so far (command, result), oldest first; clears them.
 
         They are not tied to a frame: an answer read while the simulator holds its clock is
         passed on at once."""
+        if not self._acks:
+            return _NO_ACKS
         out, self._acks = self._acks, []
         return out
 

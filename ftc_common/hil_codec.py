@@ -36,6 +36,7 @@ from pymavlink.generator import mavcrc  # noqa: E402
 _HEADER = struct.Struct("<BBBBBBBHB")  # MAVLink 2 header, as pymavlink's MAVLink_header.pack
 _CRC = struct.Struct("<H")
 MAGIC_V2 = 0xFD
+_WIRE_V2 = float(mavlink2.WIRE_PROTOCOL_VERSION) == 2.0  # the dialect's wire protocol (fixed at import)
 HEADER_LEN = 10
 CRC_LEN = 2
 
@@ -216,7 +217,7 @@ class MessagePacker:
 
     def pack(self, m: mavlink2.MAVLink_message) -> bytes:
         mav = self.mav
-        if mav.signing.sign_outgoing or float(mavlink2.WIRE_PROTOCOL_VERSION) != 2.0:
+        if mav.signing.sign_outgoing or not _WIRE_V2:
             return bytes(m.pack(mav))
         cls = type(m)
         lay = self._layouts.get(cls, _UNKNOWN)
@@ -288,7 +289,7 @@ class MessageCodec:
 
     def can_pack(self) -> bool:
         """False when the link signs its messages (pymavlink then packs them)."""
-        return not self.mav.signing.sign_outgoing and float(mavlink2.WIRE_PROTOCOL_VERSION) == 2.0
+        return _WIRE_V2 and not self.mav.signing.sign_outgoing
 
     def pack(self, msgid: int, values: Sequence[Any]) -> bytes:
         """One MAVLink 2 packet of message ``msgid`` (flat values, fieldnames order) with the link's
