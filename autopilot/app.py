@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from autopilot.core import Autopilot
 from autopilot.frame_budget import SPIN_CONTROLLERS, FrameBudget, phase_of
@@ -51,6 +52,9 @@ from ftc_common.messages import ActuatorCommand
 from ftc_common.px4 import API_PORT, GCS_PORT, SIM_PORT, Px4Mode
 from ftc_common.tlog import TlogWriter
 from ftc_common.vehicle import VehicleFileError, load_vehicle
+
+if TYPE_CHECKING:
+    from pymavlink.dialects.v20.common import MAVLink_message
 
 log = logging.getLogger("autopilot")
 
@@ -474,8 +478,9 @@ class AutopilotProcess:
             self.ulog.on_frame(core, frame.imu)
             self._mission_events(frame.imu.time_us)
             snapshot = _LazySnapshot(core)
+            shared: dict[int, list[MAVLink_message]] = {}  # the snapshot's messages, built once for both links
             for link in self.links:
-                link.service(snapshot, frame.imu.time_us)
+                link.service(snapshot, frame.imu.time_us, shared)
 
     def _forward_sim_requests(self) -> None:
         """Send the commands the core queued for the simulator (acked when the simulator answers)."""

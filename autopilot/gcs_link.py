@@ -523,11 +523,19 @@ class GcsLink:
         p = self._peers.get(addr)
         return None if p is None else (p.permanent, p.verified)
 
-    def service(self, snap: VehicleSnapshot | Callable[[], VehicleSnapshot], time_us: int) -> None:
+    def service(
+        self,
+        snap: VehicleSnapshot | Callable[[], VehicleSnapshot],
+        time_us: int,
+        shared: dict[int, list[MAVLink_message]] | None = None,
+    ) -> None:
         """Send the telemetry due at simulated time ``time_us`` to every peer.
 
         ``snap`` may be a callable: it is only called when some message is due (the control
-        loop then builds no snapshot on the frames where nothing is sent)."""
+        loop then builds no snapshot on the frames where nothing is sent). ``shared``: the
+        messages of the :attr:`~autopilot.streams.StreamDef.snapshot_only` streams already built
+        for this snapshot by another link (and those built here are added), for the links served
+        one after the other with the same ``snap``."""
         if time_us < self._sim_us:  # simulation restarted: restart the schedules
             for p in self._peers.values():
                 p.next_due_us.clear()
@@ -560,7 +568,13 @@ class GcsLink:
             for msg_id in due_ids:
                 first = msg_id not in built
                 if first:
-                    built[msg_id] = self._build(msg_id, snap)
+                    if shared is not None and streams.STREAMS[msg_id].snapshot_only:
+                        msgs = shared.get(msg_id)
+                        if msgs is None:
+                            msgs = shared[msg_id] = self._build(msg_id, snap)
+                        built[msg_id] = msgs
+                    else:
+                        built[msg_id] = self._build(msg_id, snap)
                 for m in built[msg_id]:
                     self._send(m, peer, tap=first, batch=out)
             self._flush(peer, out)

@@ -540,11 +540,14 @@ def _mission_current(snap: VehicleSnapshot, ctx: StreamContext) -> list[MavMessa
 @dataclass(frozen=True)
 class StreamDef:
     """A telemetry stream: message id, default interval in *simulated* µs (0 = off by
-    default, only on request or SET_MESSAGE_INTERVAL), and its builder."""
+    default, only on request or SET_MESSAGE_INTERVAL), and its builder. ``snapshot_only``: the
+    builder reads the snapshot alone (not the link's context), so the messages built for one
+    snapshot serve every link (:meth:`autopilot.gcs_link.GcsLink.service`, ``shared``)."""
 
     msg_id: int
     default_interval_us: int
     build: Builder = field(compare=False)
+    snapshot_only: bool = False
 
 
 def _hz(rate: float) -> int:
@@ -556,24 +559,24 @@ STREAMS: dict[int, StreamDef] = {
     s.msg_id: s
     for s in (
         StreamDef(M.MAVLINK_MSG_ID_HEARTBEAT, _hz(1), _hb),
-        StreamDef(M.MAVLINK_MSG_ID_ATTITUDE, _hz(50), _one(attitude)),
-        StreamDef(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, _hz(50), _one(attitude_quaternion)),
-        StreamDef(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, _hz(30), _one(local_position_ned)),
-        StreamDef(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _hz(10), _one(global_position_int)),
-        StreamDef(M.MAVLINK_MSG_ID_GPS_RAW_INT, _hz(5), _one(gps_raw_int)),
+        StreamDef(M.MAVLINK_MSG_ID_ATTITUDE, _hz(50), _one(attitude), True),
+        StreamDef(M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, _hz(50), _one(attitude_quaternion), True),
+        StreamDef(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, _hz(30), _one(local_position_ned), True),
+        StreamDef(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, _hz(10), _one(global_position_int), True),
+        StreamDef(M.MAVLINK_MSG_ID_GPS_RAW_INT, _hz(5), _one(gps_raw_int), True),
         StreamDef(M.MAVLINK_MSG_ID_SYS_STATUS, _hz(2), _sys_status),
-        StreamDef(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, _hz(5), _one(extended_sys_state)),
-        StreamDef(M.MAVLINK_MSG_ID_ESTIMATOR_STATUS, _hz(5), _one(estimator_status)),
-        StreamDef(M.MAVLINK_MSG_ID_BATTERY_STATUS, _hz(1), _one(battery_status)),
+        StreamDef(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, _hz(5), _one(extended_sys_state), True),
+        StreamDef(M.MAVLINK_MSG_ID_ESTIMATOR_STATUS, _hz(5), _one(estimator_status), True),
+        StreamDef(M.MAVLINK_MSG_ID_BATTERY_STATUS, _hz(1), _one(battery_status), True),
         StreamDef(M.MAVLINK_MSG_ID_SYSTEM_TIME, _hz(1), _systime),
-        StreamDef(M.MAVLINK_MSG_ID_HOME_POSITION, _hz(0.5), _one(home_position)),
+        StreamDef(M.MAVLINK_MSG_ID_HOME_POSITION, _hz(0.5), _one(home_position), True),
         StreamDef(MSG_ID_ESC_INFO, _hz(1), _esc_info),
-        StreamDef(MSG_ID_ESC_STATUS, _hz(5), _esc_status),
-        StreamDef(M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, _hz(10), _one(actuator_output_status)),
-        StreamDef(M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, _hz(10), _one(servo_output_raw)),
-        StreamDef(M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, _hz(5), _named),
-        StreamDef(M.MAVLINK_MSG_ID_ALTITUDE, _hz(1), _one(altitude)),
-        StreamDef(M.MAVLINK_MSG_ID_MISSION_CURRENT, _hz(1), _mission_current),
+        StreamDef(MSG_ID_ESC_STATUS, _hz(5), _esc_status, True),
+        StreamDef(M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, _hz(10), _one(actuator_output_status), True),
+        StreamDef(M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, _hz(10), _one(servo_output_raw), True),
+        StreamDef(M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT, _hz(5), _named, True),
+        StreamDef(M.MAVLINK_MSG_ID_ALTITUDE, _hz(1), _one(altitude), True),
+        StreamDef(M.MAVLINK_MSG_ID_MISSION_CURRENT, _hz(1), _mission_current, True),
         StreamDef(M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 0, _truth),
         StreamDef(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, _version),
     )

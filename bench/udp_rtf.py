@@ -8,8 +8,9 @@ on the API port, HEARTBEAT at 1 Hz), both at the default telemetry rates (``--tr
 HIL_STATE_QUATERNION to the GCS), takes off to 3 m, settles, then for ``--seconds`` of wall time
 reads everything both clients receive and prints, per run:
 
-* the real-time factor: SYSTEM_TIME ``time_boot_ms`` (simulated) against the wall clock at its
-  arrival, first to last in the window;
+* the real-time factor: simulated time against the wall clock at arrival, first to last in the
+  window, from SYSTEM_TIME ``time_boot_ms`` (1 Hz simulated: coarse on short runs) and from
+  ATTITUDE ``time_boot_ms`` (50 Hz, the figure printed as RTF);
 * CPU time per 4 ms frame of each process (``/proc/PID/stat`` utime + stime over the window, frames
   = simulated time / 4 ms; this figure is what a frame costs, the real-time factor also pays the
   waits for a core on a shared machine) and of this bench's clients;
@@ -71,9 +72,10 @@ PROFILE_GROUPS = (
 class RunResult:
     code: str
     rtf: float
+    rtf_system_time: float
     sim_s: float
     wall_s: float
-    cpu_us: dict[str, float]  # per frame: autopilot, sim, clients (this process)
+    cpu_us: dict[str, float]  # per frame: autopilot, sim, clients (this process: the GCS and API clients, pymavlink)
     ap_compute_p50_us: float | None
     load: float
     profiles: dict[str, Counter[str]]
@@ -187,7 +189,9 @@ def one_run(
             gcs.takeoff_to(3.0)
             fds = [gcs.conn.port.fileno(), api.fileno()]
 
-            def serve(until: float, on_time: list[tuple[float, float]] | None) -> None:
+            def serve(
+                until: float, on_time: list[tuple[float, float]] | None, on_att: list[tuple[float, float]] | None
+            ) -> None:
                 while (now := time.monotonic()) < until:
                     gcs.heartbeat()
                     api.heartbeat()
@@ -196,10 +200,13 @@ def one_run(
                         api.drain()
                     if fds[0] in r:
                         while (m := gcs.pump(0.0)) is not None:
-                            if on_time is not None and m.get_type() == "SYSTEM_TIME":
+                            kind = m.get_type()
+                            if on_time is not None and kind == "SYSTEM_TIME":
                                 on_time.append((m.time_boot_ms * 1e-3, time.monotonic()))
+                            elif on_att is not None and kind == "ATTITUDE":
+                                on_att.append((m.time_boot_ms * 1e-3, time.monotonic()))
 
-            serve(time.monotonic() + settle_s, None)
+            serve(time.monotonic() + settle_s, None, None)
             spies = []
             if profile:
                 for name, p in (("autopilot", ap), ("sim", sim)):
@@ -207,9 +214,10 @@ def one_run(
                     if spy is not None:
                         spies.append((name, spy))
             times: list[tuple[float, float]] = []
+            att: list[tuple[float, float]] = []
             c_ap, c_sim, c_me = proc_cpu_s(ap.pid), proc_cpu_s(sim.pid), time.process_time()
             t0 = time.monotonic()
-            serve(t0 + seconds, times)
+            serve(t0 + seconds, times, att)
             d_ap, d_sim = proc_cpu_s(ap.pid) - c_ap, proc_cpu_s(sim.pid) - c_sim
             d_me = time.process_time() - c_me
             load = os.getloadavg()[0]
@@ -225,10 +233,13 @@ def one_run(
             api.close()
             stop(ap)
             stop(sim)
-        if len(times) < 2:
-            raise RuntimeError(f"fewer than two SYSTEM_TIME messages in {seconds} s (see {tmp}/*.log)")
-        sim_s = times[-1][0] - times[0][0]
-        wall_s = times[-1][1] - times[0][1]
+        if len(att) < 2:
+            raise RuntimeError(f"fewer than two ATTITUDE messages in {seconds} s")
+        sim_s = att[-1][0] - att[0][0]
+        wall_s = att[-1][1] - att[0][1]
+        rtf_st = float("nan")
+        if len(times) >= 2 and times[-1][1] > times[0][1]:
+            rtf_st = (times[-1][0] - times[0][0]) / (times[-1][1] - times[0][1])
         # CPU over the whole window: frames flown in it ~ simulated time over the window's wall time
         frames = max(1.0, sim_s / wall_s * seconds / FRAME_S)
         p50 = None
@@ -238,12 +249,13 @@ def one_run(
         return RunResult(
             code=str(code),
             rtf=sim_s / wall_s,
+            rtf_system_time=rtf_st,
             sim_s=sim_s,
             wall_s=wall_s,
             cpu_us={
                 "autopilot": d_ap / frames * 1e6,
                 "sim": d_sim / frames * 1e6,
-                "clients (this bench: GCS + API, pymavlink)": d_me / frames * 1e6,
+                "clients": d_me / frames * 1e6,
             },
             ap_compute_p50_us=p50,
             load=load,
@@ -324,8 +336,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{f' + truth {args.truth_hz:g} Hz' if args.truth_hz > 0 else ''}, {args.seconds:g} s wall per run =="
     )
     print(
-        f"{'code':<28} {'RTF':>7} {'sim s':>7} {'AP cpu/frame':>13} {'sim cpu/frame':>14} {'clients':>8}"
-        f" {'AP compute p50':>15} {'load':>5}"
+        f"{'code':<28} {'RTF':>7} {'SYS_TIME':>8} {'sim s':>7} {'AP cpu/frame':>13} {'sim cpu/frame':>14}"
+        f" {'clients':>8} {'AP compute p50':>15} {'load':>5}"
     )
     results: list[RunResult] = []
     for _ in range(args.rounds):
@@ -335,8 +347,8 @@ def main(argv: list[str] | None = None) -> int:
             c = r.cpu_us
             p50 = f"{r.ap_compute_p50_us:.0f} us" if r.ap_compute_p50_us is not None else "-"
             print(
-                f"{str(code)[-28:]:<28} {r.rtf:>6.2f}x {r.sim_s:>7.1f} {c['autopilot']:>10.0f} us"
-                f" {c['sim']:>11.0f} us {c['clients (this bench: GCS + API, pymavlink)']:>5.0f} us {p50:>15}"
+                f"{str(code)[-28:]:<28} {r.rtf:>6.2f}x {r.rtf_system_time:>7.2f}x {r.sim_s:>7.1f}"
+                f" {c['autopilot']:>10.0f} us {c['sim']:>11.0f} us {c['clients']:>5.0f} us {p50:>15}"
                 f" {r.load:>5.1f}",
                 flush=True,
             )

@@ -196,6 +196,41 @@ def test_the_stream_schedule_sends_what_the_scan_sent_frame_by_frame(tmp_path: P
         rig.close()
 
 
+def test_snapshot_only_streams_read_the_snapshot_alone_and_are_built_once_for_both_links(tmp_path: Path) -> None:
+    snap = make_snapshot(2_000_000)
+    mav = M.MAVLink(None, srcSystem=1, srcComponent=1)
+    a = streams.StreamContext(wall_unix_us=1, esc_counter=3, hil_flag=True, load_permille=10)
+    b = streams.StreamContext(wall_unix_us=99, ground_truth=_truth(), esc_counter=7, hil_flag=False, load_permille=900)
+    for sdef in streams.STREAMS.values():
+        if sdef.snapshot_only:
+            assert [m.pack(mav) for m in sdef.build(snap, a)] == [m.pack(mav) for m in sdef.build(snap, b)]
+    rigs = [Rig(tmp_path / "a"), Rig(tmp_path / "b")]
+    try:
+        clients = [r.client() for r in rigs]
+        for r, c in zip(rigs, clients, strict=True):
+            r.exchange(c, M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+            c.recv_all(timeout_s=0.05)
+        got: list[list[tuple[int, bytes]]] = [[], []]
+        for k in range(100):
+            t = 10_000_000 + k * STEP_US
+            shared: dict[int, list[M.MAVLink_message]] = {}
+            s = make_snapshot(t)
+            for r in rigs:
+                r.link.service(s, t, shared)
+            for m_id, msgs in shared.items():
+                assert streams.STREAMS[m_id].snapshot_only, (m_id, msgs)
+            for i, c in enumerate(clients):
+                got[i] += [
+                    (m.get_msgId(), bytes(m.get_payload()))
+                    for m in c.recv_all(timeout_s=0.01)
+                    if m.get_msgId() in streams.STREAMS and streams.STREAMS[m.get_msgId()].snapshot_only
+                ]
+        assert got[0] and got[0] == got[1]  # the same streams, the same contents, to both
+    finally:
+        for r in rigs:
+            r.close()
+
+
 def _ctx() -> streams.StreamContext:
     return streams.StreamContext(ground_truth=_truth())
 
