@@ -52,24 +52,6 @@ def _crc_function() -> Callable[[bytes | bytearray], int]:
 x25 = _crc_function()
 
 
-def _crc_more_function() -> Callable[[bytes | bytearray, int], int]:
-    """CRC of more bytes after a running CRC (pymavlink's ``x25crc.accumulate``)."""
-    fast = mavcrc.mcrf4xx
-    if fast is not None:
-        return lambda data, crc: int(fast(data, crc))
-
-    def slow(data: bytes | bytearray, crc: int) -> int:
-        c = mavcrc.x25crc()
-        c.crc = crc
-        c.accumulate(data)
-        return int(c.crc)
-
-    return slow
-
-
-_crc_more = _crc_more_function()
-
-
 def field_slices(cls: type[mavlink2.MAVLink_message]) -> dict[str, slice]:
     """Where each field of ``cls`` sits in its flat value tuple (``fieldnames`` order, arrays expanded)."""
     out = {}
@@ -311,15 +293,15 @@ class MessageCodec:
         mlen = pkt[1]
         if len(pkt) != HEADER_LEN + mlen + CRC_LEN:
             return None
-        if _crc_more(lay.crc_extra, x25(pkt[1:-2])) != pkt[-2] | pkt[-1] << 8:
+        if x25(pkt[1:-2] + lay.crc_extra) != pkt[-2] | pkt[-1] << 8:  # header and payload, then the CRC extra
             return None
-        size = lay.packer.size
-        payload = bytes(pkt[HEADER_LEN:-2])
-        if mlen < size:
-            payload += bytes(size - mlen)
-        elif mlen > size:
-            payload = payload[:size]
-        return Unpacked(lay.msgid, lay.from_wire(lay.packer.unpack(payload)), pkt[4], pkt[5], pkt[6])
+        packer = lay.packer
+        size = packer.size
+        if mlen >= size:  # read in place (a longer payload's extra bytes are ignored)
+            values = packer.unpack_from(pkt, HEADER_LEN)
+        else:  # trailing zeros stripped by the sender: zero-extended
+            values = packer.unpack(bytes(pkt[HEADER_LEN:-2]) + bytes(size - mlen))
+        return Unpacked(lay.msgid, lay.from_wire(values), pkt[4], pkt[5], pkt[6])
 
 
 __all__ = [
