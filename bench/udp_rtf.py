@@ -17,6 +17,12 @@ reads everything both clients receive and prints, per run:
 * the autopilot's own frame compute (HIL_SENSOR read to HIL_ACTUATOR_CONTROLS sent, CPU time,
   p50 of the frames flown in the air (phase "nominal"), from its ``--summary-out``).
 
+``--links N``: first, in-process and without the processes' scheduling, the thread CPU time per
+frame of the autopilot process's edge over N hovering frames: the GCS and API links' telemetry
+(``GcsLink.service``, default rates, real UDP sockets to two sinks) beside the cores' frame
+(``InProcessPair.step``), and the simulator link's decode of a frame's datagram (the simulator's own
+encoder, truth at 50 Hz) and the HIL_ACTUATOR_CONTROLS send; per code tree, alternately.
+
 ``--code DIR`` (repeatable): run the processes on the code of each tree in turn (``PYTHONPATH``),
 alternating round by round, so that before / after compare under the same load. ``--profile``:
 sample both processes with py-spy (``pip install '.[profile]'``; 250 Hz, non-blocking, on-CPU
@@ -263,6 +269,97 @@ def one_run(
         )
 
 
+_LINKS_WORKER = r"""
+import inspect, json, socket, sys, time
+from autopilot.app import _LazySnapshot
+from autopilot.gcs_link import GcsLink
+from autopilot.sim_link import SimLink
+from ftc_common.messages import ActuatorCommand
+from gcs_tools.inprocess import InProcessPair
+from sim.config import SimConfig
+from sim.server import SimServer
+from sim.simulator import Simulator
+
+frames = int(sys.argv[1])
+clock = time.thread_time
+pair = InProcessPair("eth", seed=1, log=False)
+assert pair.arm_and_takeoff(3.0)
+sinks, links = [], []
+for name in ("GCS", "API"):
+    r = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    r.bind(("127.0.0.1", 0))
+    r.setblocking(False)
+    r.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    sinks.append(r)
+    links.append(GcsLink(pair.params, pair.ap, name, remote=r.getsockname(), bind=("127.0.0.1", 0)))
+share = "shared" in inspect.signature(GcsLink.service).parameters
+core = svc = 0.0
+for i in range(frames):
+    c0 = clock()
+    pair.step()
+    c1 = clock()
+    snap = _LazySnapshot(pair.ap)
+    shared = {}
+    for link in links:
+        if share:
+            link.service(snap, pair.ap.time_us, shared)
+        else:
+            link.service(snap, pair.ap.time_us)
+    svc += clock() - c1
+    core += c1 - c0
+    if i % 50 == 0:
+        for r in sinks:
+            while True:
+                try:
+                    r.recv(65535)
+                except BlockingIOError:
+                    break
+tx = sum(link.stats.tx for link in links)
+# the simulator link: the simulator's own datagrams (a hover's frames, truth at 50 Hz) decoded
+sim = Simulator(pair.vehicle, SimConfig(), 1)
+server = SimServer(sim, 0, host="127.0.0.1", truth_period_us=20_000)
+sl = SimLink("127.0.0.1", server.port)
+server.peer = ("127.0.0.1", sl.sock.getsockname()[1])
+hover = ActuatorCommand(0, (0.55,) * pair.vehicle.n_rotors, True)
+read = send = 0.0
+n = 0
+for i in range(frames):
+    fr = sim.sensor_frame()
+    hb, truth = server._due_flags(sim.time_us)
+    server.send_frame(fr, hb, truth)
+    c0 = clock()
+    got = sl.read()
+    while sl.read() is not None:
+        pass
+    c1 = clock()
+    cmd = ActuatorCommand(fr.imu.time_us, hover.controls, True)
+    sl.send_actuators(cmd)
+    c2 = clock()
+    read += c1 - c0
+    send += c2 - c1
+    n += got is not None
+    sim.advance(cmd)
+    while True:
+        try:
+            server.sock.recv(65535)
+        except BlockingIOError:
+            break
+print(json.dumps({"core_us": core / frames * 1e6, "links_us": svc / frames * 1e6, "msgs_per_frame": tx / frames,
+                  "read_us": read / max(1, n) * 1e6, "send_us": send / frames * 1e6, "frames": n}))
+"""
+
+
+def links_rows(code: Path, frames: int) -> dict[str, float]:
+    """The in-process edge costs (see the module docstring, ``--links``) on the code of ``code``."""
+    env = dict(os.environ, PYTHONPATH=str(code))
+    out = subprocess.run(
+        [sys.executable, "-c", _LINKS_WORKER, str(frames)], env=env, capture_output=True, text=True, timeout=900
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"links worker failed on {code}: {out.stderr[-2000:]}")
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
 def print_profile(name: str, prof: Counter[str], top: int) -> None:
     total = sum(prof.values())
     if total == 0:
@@ -318,6 +415,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--code", type=Path, action="append", default=[], help="code tree to run (repeatable)")
     ap.add_argument("--truth-hz", type=float, default=0.0, help="also HIL_STATE_QUATERNION to the GCS at this rate")
     ap.add_argument("--profile", action="store_true", help="py-spy profile of both processes")
+    ap.add_argument("--links", type=int, default=0, metavar="N", help="first the in-process edge costs over N frames")
+    ap.add_argument("--links-only", action="store_true", help="with --links: not the processes over UDP")
     ap.add_argument("--top", type=int, default=20)
     ap.add_argument(
         "--cprofile",
@@ -339,6 +438,23 @@ def main(argv: list[str] | None = None) -> int:
         f"{'code':<28} {'RTF':>7} {'SYS_TIME':>8} {'sim s':>7} {'AP cpu/frame':>13} {'sim cpu/frame':>14}"
         f" {'clients':>8} {'AP compute p50':>15} {'load':>5}"
     )
+    if args.links > 0:
+        print(f"== the autopilot process's edge in-process, thread CPU us per frame, hovering, {args.links} frames ==")
+        print(
+            f"{'code':<28} {'cores (pair.step)':>18} {'GCS+API telemetry':>18} {'msgs/frame':>11}"
+            f" {'sim link decode':>16} {'actuator send':>14}"
+        )
+        for _ in range(args.rounds):
+            for code in codes:
+                lr = links_rows(code, args.links)
+                print(
+                    f"{str(code)[-28:]:<28} {lr['core_us']:>15.1f} us {lr['links_us']:>15.1f} us"
+                    f" {lr['msgs_per_frame']:>11.2f} {lr['read_us']:>13.1f} us {lr['send_us']:>11.1f} us",
+                    flush=True,
+                )
+        print()
+        if args.links_only:
+            return 0
     results: list[RunResult] = []
     for _ in range(args.rounds):
         for code in codes:
