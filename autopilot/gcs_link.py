@@ -219,6 +219,16 @@ class _Peer:
     schedule: list[tuple[int, int]] | None = None
 
 
+class _Batch:
+    """Packets to go to one peer in one datagram (:meth:`GcsLink._flush`) and their total size."""
+
+    __slots__ = ("parts", "size")
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+        self.size = 0
+
+
 @dataclass
 class _CmdRecord:
     params_key: bytes
@@ -564,7 +574,7 @@ class GcsLink:
                 next_any = min(next_any, heap[0][0])
             if not due_ids:
                 continue
-            out: list[bytes] = []
+            out = _Batch()
             for msg_id in due_ids:
                 first = msg_id not in built
                 if first:
@@ -1170,7 +1180,7 @@ class GcsLink:
         return tokens > nbytes
 
     def _send(
-        self, m: MAVLink_message, peer: _Peer, tap: bool = True, budget: bool = True, batch: list[bytes] | None = None
+        self, m: MAVLink_message, peer: _Peer, tap: bool = True, budget: bool = True, batch: _Batch | None = None
     ) -> None:
         """Encode ``m`` with the peer's sequence number and send it; ``tap`` also hands the
         packet to the tap hook (once per message when the same message goes to several peers).
@@ -1196,9 +1206,10 @@ class GcsLink:
         if tap:
             self._tap(buf)
         if batch is not None:
-            if batch and sum(map(len, batch)) + len(buf) > MAX_DATAGRAM_BYTES:
+            if batch.size + len(buf) > MAX_DATAGRAM_BYTES and batch.parts:
                 self._flush(peer, batch)
-            batch.append(buf)
+            batch.parts.append(buf)
+            batch.size += len(buf)
             return
         try:
             self._sock.sendto(buf, peer.addr)
@@ -1206,17 +1217,19 @@ class GcsLink:
         except OSError:
             self._counts["tx_errors"] += 1
 
-    def _flush(self, peer: _Peer, batch: list[bytes]) -> None:
+    def _flush(self, peer: _Peer, batch: _Batch) -> None:
         """Send the packets in ``batch`` to ``peer`` as one datagram (whole MAVLink packets, in
         order; counted per message) and empty it."""
-        if not batch:
+        parts = batch.parts
+        if not parts:
             return
         try:
-            self._sock.sendto(batch[0] if len(batch) == 1 else b"".join(batch), peer.addr)
-            self._counts["tx"] += len(batch)
+            self._sock.sendto(parts[0] if len(parts) == 1 else b"".join(parts), peer.addr)
+            self._counts["tx"] += len(parts)
         except OSError:
-            self._counts["tx_errors"] += len(batch)
-        batch.clear()
+            self._counts["tx_errors"] += len(parts)
+        parts.clear()
+        batch.size = 0
 
     def _statustext_msgs(self, st: StatusText) -> list[MAVLink_message]:
         self._statustext_id = self._statustext_id % 65535 + 1

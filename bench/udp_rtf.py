@@ -430,14 +430,6 @@ def main(argv: list[str] | None = None) -> int:
     codes = [c.resolve() for c in args.code] or [HERE]
     load = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min)")
-    print(
-        f"== sim + autopilot over UDP, lockstep --speed 0, hovering at 3 m, GCS + API client at default rates"
-        f"{f' + truth {args.truth_hz:g} Hz' if args.truth_hz > 0 else ''}, {args.seconds:g} s wall per run =="
-    )
-    print(
-        f"{'code':<28} {'RTF':>7} {'SYS_TIME':>8} {'sim s':>7} {'AP cpu/frame':>13} {'sim cpu/frame':>14}"
-        f" {'clients':>8} {'AP compute p50':>15} {'load':>5}"
-    )
     if args.links > 0:
         print(f"== the autopilot process's edge in-process, thread CPU us per frame, hovering, {args.links} frames ==")
         print(
@@ -455,6 +447,14 @@ def main(argv: list[str] | None = None) -> int:
         print()
         if args.links_only:
             return 0
+    print(
+        f"== sim + autopilot over UDP, lockstep --speed 0, hovering at 3 m, GCS + API client at default rates"
+        f"{f' + truth {args.truth_hz:g} Hz' if args.truth_hz > 0 else ''}, {args.seconds:g} s wall per run =="
+    )
+    print(
+        f"{'code':<28} {'RTF':>7} {'SYS_TIME':>8} {'sim s':>7} {'AP cpu/frame':>13} {'sim cpu/frame':>14}"
+        f" {'clients':>8} {'AP compute p50':>15} {'load':>5}"
+    )
     results: list[RunResult] = []
     for _ in range(args.rounds):
         for code in codes:

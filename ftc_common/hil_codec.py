@@ -25,7 +25,7 @@ import os
 import struct
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from operator import attrgetter, itemgetter
+from operator import itemgetter
 from typing import Any, NamedTuple
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -147,43 +147,29 @@ def _frame(payload: bytes, seq: int, mav: mavlink2.MAVLink, id_low: int, id_high
 class _ObjectLayout:
     """How to read the wire-order payload values out of one pymavlink message class's objects
     (the attributes its generated ``pack`` reads: ``_NAME_raw`` for a char field where the class
-    keeps one, each array expanded)."""
+    keeps one, each array's first N items), as one generated function ``payload(m) -> bytes``
+    (``struct.pack`` of the attributes, arrays unpacked in the call: no per-field Python loop)."""
 
-    __slots__ = ("get", "lengths", "packer", "crc_extra", "id_low", "id_high")
+    __slots__ = ("payload", "crc_extra", "id_low", "id_high")
 
     def __init__(self, m: mavlink2.MAVLink_message) -> None:
         cls = type(m)
-        attrs = []
-        lengths = []
+        args = []
         for name in cls.ordered_fieldnames:
             i = cls.fieldnames.index(name)
-            raw = f"_{name}_raw"
+            n = int(cls.array_lengths[cls.ordered_fieldnames.index(name)])
+            attr = name
             if cls.fieldtypes[i] == "char":
-                attrs.append(raw if hasattr(m, raw) else name)
-                lengths.append(0)  # one struct value ("10s")
-            else:
-                attrs.append(name)
-                lengths.append(int(cls.array_lengths[cls.ordered_fieldnames.index(name)]))
-        self.get = attrgetter(*attrs)
-        self.lengths = tuple(lengths) if any(lengths) or len(attrs) == 1 else ()
-        self.packer: struct.Struct = cls.unpacker
+                raw = f"_{name}_raw"
+                attr, n = (raw if hasattr(m, raw) else name), 0  # one struct value ("10s")
+            if not attr.isidentifier():
+                raise ValueError(f"{cls.__name__}: field {attr!r} is not an identifier")
+            args.append(f"*m.{attr}[:{n}]" if n else f"m.{attr}")
+        fn = eval(f"lambda m: _pack({', '.join(args)})", {"_pack": cls.unpacker.pack})  # noqa: S307 (names from the dialect)
+        self.payload: Callable[[mavlink2.MAVLink_message], bytes] = fn
         self.crc_extra = bytes([cls.crc_extra])
         self.id_low = cls.id & 0xFFFF
         self.id_high = cls.id >> 16
-
-    def payload(self, m: mavlink2.MAVLink_message) -> bytes:
-        raw = self.get(m)
-        if not self.lengths:
-            return self.packer.pack(*raw)
-        if len(self.lengths) == 1:
-            raw = (raw,)
-        flat: list[Any] = []
-        for v, n in zip(raw, self.lengths, strict=True):
-            if n:
-                flat.extend(v[:n])
-            else:
-                flat.append(v)
-        return self.packer.pack(*flat)
 
 
 class MessagePacker:
