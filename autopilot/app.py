@@ -29,9 +29,11 @@ import resource
 import signal
 import sys
 import time
+from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
 from autopilot.core import Autopilot
 from autopilot.frame_budget import (
@@ -59,6 +61,9 @@ from ftc_common.messages import ActuatorCommand
 from ftc_common.px4 import API_PORT, GCS_PORT, SIM_PORT, Px4Mode
 from ftc_common.tlog import TlogWriter
 from ftc_common.vehicle import VehicleFileError, load_vehicle
+
+if TYPE_CHECKING:
+    from pymavlink.dialects.v20.common import MAVLink_message
 
 log = logging.getLogger("autopilot")
 
@@ -352,6 +357,9 @@ class AutopilotProcess:
         """MISSION_ITEM_REACHED for each item reached, then the last one again every simulated
         second, :data:`REACHED_RESENDS` times (PX4, for lossy links); MISSION_CURRENT at once on
         a change (and at 1 Hz as a stream)."""
+        nav = self.core.commander.nav
+        if not nav.reached and not nav.current_changed and self._reached_resend is None:
+            return  # nothing to tell (most frames)
         reached, changed = self.core.drain_mission_events()
         msgs = [mission_item_reached_msg(seq) for seq in reached]
         if reached:
@@ -418,6 +426,7 @@ class AutopilotProcess:
         link_fds = [link.filenos() for link in self.links]
         others = [fd for fds in link_fds for fd in fds]
         sim_fd = sim.fileno()
+        no_fds: list[int] = []
         last_hello = 0.0
         last_poll = 0.0
         last_link_poll = 0.0
@@ -443,7 +452,7 @@ class AutopilotProcess:
                 sim.hello()
                 last_hello = wall
             links_due = wall - last_link_poll >= LINK_MIN_POLL_S
-            readable = sim.wait_readable(0.05 if links_due else LINK_MIN_POLL_S, others if links_due else [])
+            readable = sim.wait_readable(0.05 if links_due else LINK_MIN_POLL_S, others if links_due else no_fds)
             mark(P_WAIT)
             wall = time.monotonic()
             # a link is read when select() says it has data; every LINK_HOUSEKEEPING_S of wall
@@ -451,10 +460,11 @@ class AutopilotProcess:
             housekeeping = wall - last_poll >= LINK_HOUSEKEEPING_S
             if housekeeping:
                 last_poll = wall
-            for link, fds in zip(self.links, link_fds, strict=True):
-                if housekeeping or any(fd in readable for fd in fds):
-                    link.poll(wall)
-                    last_link_poll = wall
+            if housekeeping or len(readable) > (sim_fd in readable):  # a link's socket has data
+                for link, fds in zip(self.links, link_fds, strict=True):
+                    if housekeeping or any(fd in readable for fd in fds):
+                        link.poll(wall)
+                        last_link_poll = wall
             mark(P_POLL)
             # forwarded commands go out as soon as they are accepted (also while the simulator holds
             # its clock), so that the simulator applies them before it steps the next frame
@@ -514,8 +524,9 @@ class AutopilotProcess:
             self._mission_events(frame.imu.time_us)
             mark(P_MISSION)
             snapshot = _LazySnapshot(core)
+            shared: dict[int, list[MAVLink_message]] = {}  # the snapshot's messages, built once for both links
             for link in self.links:
-                link.service(snapshot, frame.imu.time_us)
+                link.service(snapshot, frame.imu.time_us, shared)
             mark(P_STREAMS)
             self.profiler.frame(frame.imu.time_us, phase)
 
@@ -527,7 +538,7 @@ class AutopilotProcess:
             self.pending_sim.append(req.command)
         core.sim_requests.clear()
 
-    def _complete_sim_acks(self, acks: list[tuple[int, int]]) -> None:
+    def _complete_sim_acks(self, acks: Sequence[tuple[int, int]]) -> None:
         """Ack each GCS command the simulator has now answered, with the simulator's result."""
         for command, result in acks:
             if command in self.pending_sim:

@@ -36,6 +36,7 @@ from pymavlink.generator import mavcrc  # noqa: E402
 _HEADER = struct.Struct("<BBBBBBBHB")  # MAVLink 2 header, as pymavlink's MAVLink_header.pack
 _CRC = struct.Struct("<H")
 MAGIC_V2 = 0xFD
+_WIRE_V2 = float(mavlink2.WIRE_PROTOCOL_VERSION) == 2.0  # the dialect's wire protocol (fixed at import)
 HEADER_LEN = 10
 CRC_LEN = 2
 
@@ -49,24 +50,6 @@ def _crc_function() -> Callable[[bytes | bytearray], int]:
 
 
 x25 = _crc_function()
-
-
-def _crc_more_function() -> Callable[[bytes | bytearray, int], int]:
-    """CRC of more bytes after a running CRC (pymavlink's ``x25crc.accumulate``)."""
-    fast = mavcrc.mcrf4xx
-    if fast is not None:
-        return lambda data, crc: int(fast(data, crc))
-
-    def slow(data: bytes | bytearray, crc: int) -> int:
-        c = mavcrc.x25crc()
-        c.crc = crc
-        c.accumulate(data)
-        return int(c.crc)
-
-    return slow
-
-
-_crc_more = _crc_more_function()
 
 
 def field_slices(cls: type[mavlink2.MAVLink_message]) -> dict[str, slice]:
@@ -153,6 +136,90 @@ def message_from_values(cls: type[mavlink2.MAVLink_message], values: Sequence[An
     return cls(*args)
 
 
+def _frame(payload: bytes, seq: int, mav: mavlink2.MAVLink, id_low: int, id_high: int, crc_extra: bytes) -> bytes:
+    """One unsigned MAVLink 2 packet around ``payload`` (trailing zero bytes stripped, as pymavlink's
+    ``MAVLink_message._pack``), from ``mav``'s system and component, with sequence number ``seq``."""
+    payload = payload.rstrip(b"\x00") or payload[:1]
+    body = _HEADER.pack(MAGIC_V2, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, id_low, id_high) + payload
+    return body + _CRC.pack(x25(body[1:] + crc_extra))
+
+
+class _ObjectLayout:
+    """How to read the wire-order payload values out of one pymavlink message class's objects
+    (the attributes its generated ``pack`` reads: ``_NAME_raw`` for a char field where the class
+    keeps one, each array's first N items), as one generated function ``payload(m) -> bytes``
+    (``struct.pack`` of the attributes, arrays unpacked in the call: no per-field Python loop)."""
+
+    __slots__ = ("payload", "crc_extra", "id_low", "id_high")
+
+    def __init__(self, m: mavlink2.MAVLink_message) -> None:
+        cls = type(m)
+        args = []
+        for name in cls.ordered_fieldnames:
+            i = cls.fieldnames.index(name)
+            n = int(cls.array_lengths[cls.ordered_fieldnames.index(name)])
+            attr = name
+            if cls.fieldtypes[i] == "char":
+                raw = f"_{name}_raw"
+                attr, n = (raw if hasattr(m, raw) else name), 0  # one struct value ("10s")
+            if not attr.isidentifier():
+                raise ValueError(f"{cls.__name__}: field {attr!r} is not an identifier")
+            args.append(f"*m.{attr}[:{n}]" if n else f"m.{attr}")
+        fn = eval(f"lambda m: _pack({', '.join(args)})", {"_pack": cls.unpacker.pack})  # noqa: S307 (names from the dialect)
+        self.payload: Callable[[mavlink2.MAVLink_message], bytes] = fn
+        self.crc_extra = bytes([cls.crc_extra])
+        self.id_low = cls.id & 0xFFFF
+        self.id_high = cls.id >> 16
+
+
+class MessagePacker:
+    """Packs pymavlink message objects of any class into the bytes their own ``pack(mav)`` gives
+    (MAVLink 2, ``mav``'s current sequence number, which is not advanced: as ``pack``), without
+    pymavlink's per-call header object and Python CRC loop. Each class's layout is learnt from its
+    first message and checked against pymavlink's own bytes for it; a class whose bytes differ
+    (or that cannot be read so), a signing link and MAVLink 1 are packed by pymavlink."""
+
+    def __init__(self, mav: mavlink2.MAVLink) -> None:
+        self.mav = mav
+        self._layouts: dict[type, _ObjectLayout | None] = {}
+
+    def pack(self, m: mavlink2.MAVLink_message) -> bytes:
+        mav = self.mav
+        if mav.signing.sign_outgoing or not _WIRE_V2:
+            return bytes(m.pack(mav))
+        cls = type(m)
+        lay = self._layouts.get(cls, _UNKNOWN)
+        if lay is _UNKNOWN:
+            return self._learn(m)
+        if lay is None:
+            return bytes(m.pack(mav))
+        assert isinstance(lay, _ObjectLayout)
+        return _frame(lay.payload(m), mav.seq, mav, lay.id_low, lay.id_high, lay.crc_extra)
+
+    def _learn(self, m: mavlink2.MAVLink_message) -> bytes:
+        """The first message of its class: pymavlink packs it; the layout is kept if it gives the same bytes."""
+        mav = self.mav
+        ref = bytes(m.pack(mav))
+        lay: _ObjectLayout | None
+        try:
+            lay = _ObjectLayout(m)
+            if _frame(lay.payload(m), mav.seq, mav, lay.id_low, lay.id_high, lay.crc_extra) != ref:
+                lay = None
+        except Exception:
+            lay = None
+        self._layouts[type(m)] = lay
+        return ref
+
+    def fast_classes(self) -> list[str]:
+        """The message names packed here so far (the others went to pymavlink)."""
+        return sorted(
+            str(getattr(cls, "msgname", cls.__name__)) for cls, lay in self._layouts.items() if lay is not None
+        )
+
+
+_UNKNOWN: Any = object()
+
+
 class Unpacked(NamedTuple):
     """One message unpacked by :meth:`MessageCodec.unpack`."""
 
@@ -190,22 +257,16 @@ class MessageCodec:
 
     def can_pack(self) -> bool:
         """False when the link signs its messages (pymavlink then packs them)."""
-        return not self.mav.signing.sign_outgoing and float(mavlink2.WIRE_PROTOCOL_VERSION) == 2.0
+        return _WIRE_V2 and not self.mav.signing.sign_outgoing
 
     def pack(self, msgid: int, values: Sequence[Any]) -> bytes:
         """One MAVLink 2 packet of message ``msgid`` (flat values, fieldnames order) with the link's
         next sequence number (the sequence advances as with pymavlink's ``send``)."""
         lay = self.layouts[msgid]
         mav = self.mav
-        payload = lay.packer.pack(*lay.to_wire(values))
-        payload = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2: trailing zeros stripped
         seq = mav.seq
-        header = _HEADER.pack(
-            MAGIC_V2, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, lay.id_low, lay.id_high
-        )
-        body = header + payload
         mav.seq = (seq + 1) % 256
-        return body + _CRC.pack(x25(body[1:] + lay.crc_extra))
+        return _frame(lay.packer.pack(*lay.to_wire(values)), seq, mav, lay.id_low, lay.id_high, lay.crc_extra)
 
     def unpack(self, pkt: bytes | bytearray) -> Unpacked | None:
         """The message in the whole packet ``pkt``, or None when pymavlink has to decode it
@@ -218,19 +279,20 @@ class MessageCodec:
         mlen = pkt[1]
         if len(pkt) != HEADER_LEN + mlen + CRC_LEN:
             return None
-        if _crc_more(lay.crc_extra, x25(pkt[1:-2])) != pkt[-2] | pkt[-1] << 8:
+        if x25(pkt[1:-2] + lay.crc_extra) != pkt[-2] | pkt[-1] << 8:  # header and payload, then the CRC extra
             return None
-        size = lay.packer.size
-        payload = bytes(pkt[HEADER_LEN:-2])
-        if mlen < size:
-            payload += bytes(size - mlen)
-        elif mlen > size:
-            payload = payload[:size]
-        return Unpacked(lay.msgid, lay.from_wire(lay.packer.unpack(payload)), pkt[4], pkt[5], pkt[6])
+        packer = lay.packer
+        size = packer.size
+        if mlen >= size:  # read in place (a longer payload's extra bytes are ignored)
+            values = packer.unpack_from(pkt, HEADER_LEN)
+        else:  # trailing zeros stripped by the sender: zero-extended
+            values = packer.unpack(bytes(pkt[HEADER_LEN:-2]) + bytes(size - mlen))
+        return Unpacked(lay.msgid, lay.from_wire(values), pkt[4], pkt[5], pkt[6])
 
 
 __all__ = [
     "MessageCodec",
+    "MessagePacker",
     "MessageLayout",
     "Unpacked",
     "field_index",
