@@ -209,7 +209,7 @@ class AutopilotProcess:
         self.mission_file = mission_path(getattr(args, "mission", None), self.param_file)
         self._load_mission()
         t0 = time.perf_counter()
-        warm_up(model)
+        warm_up(model, parallel=True)  # a cold cache: part of the kernels compile in a helper meanwhile
         self.warm_up_s = time.perf_counter() - t0
         self.signing = signing_state(args.signing_key, self.param_file)
         self.sim = SimLink(args.sim_host, args.sim_port)

@@ -8,17 +8,36 @@ first frame in the air (fault detector) or the switch after a complete loss (the
 the MPC's OSQP set-up) would each hold the motors for that long. A flight computer initialises
 before it flies; so does the autopilot process, before its first packet to the simulator (the
 free-running simulator's clock starts with that packet).
+
+A first run compiles about 20 s of CPU time of kernels, one after the other (numba compiles on
+one thread). ``warm_up(model, parallel=True)`` (the autopilot process) halves that on a
+multi-core machine when the cache is cold: a forked helper process compiles the rotor fault
+detector's and the spin-up planner's kernels into numba's on-disk cache (:func:`_compile_part_b`)
+while this process compiles the rest; then this process runs the whole warm-up as before and
+loads the helper's kernels from the cache. The kernels and what they compute are the same
+either way (the cache holds what a compile here would give); a helper that fails only costs
+its time (this process compiles what is missing itself).
 """
 
 from __future__ import annotations
+
+import multiprocessing
+import os
+import sys
+import time
+from collections.abc import Callable
+
+import numpy as np
 
 from autopilot.allocation import Allocator
 from autopilot.control import euler_of, nominal_wrench
 from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
 from autopilot.core import Autopilot
 from autopilot.estimator import PositionEstimator, PositionNoise
-from autopilot.fdi import FdiConfig, RotorFaultDetector
+from autopilot.fdi import FdiConfig, RotorFaultDetector, _fdi_kernel
+from autopilot.ftc.hildreth import hildreth_qp
 from autopilot.ftc.spin_controller import SpinConfig, SpinController
+from autopilot.ftc.spinup_plan import _step, hover_forces
 from autopilot.params import ParamStore
 from ftc_common.messages import GpsFix, ImuFrame
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
@@ -27,13 +46,97 @@ WARM_FRAMES = 3
 ZERO = (0.0, 0.0, 0.0)
 
 
-def warm_up(model: VehicleParams) -> None:
-    """Run the frame path (a scratch autopilot core on synthetic sensor frames, the control
+def _cached(kernels: tuple[object, ...]) -> bool | None:
+    """Whether numba's on-disk cache holds an entry for the current source of every kernel in
+    ``kernels`` (its index file; None when that cannot be told, e.g. caching off or another
+    numba)."""
+    try:
+        return all(bool(k._cache._cache_file._load_index()) for k in kernels)  # type: ignore[attr-defined]
+    except (AttributeError, OSError, ValueError, EOFError):
+        return None
+
+
+def _compile_part_b(model: VehicleParams) -> None:
+    """What the helper compiles: the rotor fault detector (in the air) and the spin-up planner's
+    model step and motor model (the planning and the rehearsal of a loss, :meth:`Autopilot.prepare_spin`),
+    and Hildreth's kernel; on scratch objects."""
+    n = model.n_rotors
+    det = RotorFaultDetector(model, FdiConfig())
+    w = (model.hover_speed_rad_s,) * n
+    for k in range(WARM_FRAMES):
+        det.update(k * 4000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.80665), w, True)
+    if n == 4:
+        planner = SpinController(model, (0,), SpinConfig(spinup_plan=False)).planner
+        f = hover_forces(model)[1:]
+        planner.step(np.zeros(21), f)
+        planner.motor(f, f, 0.004)
+    hildreth_qp(np.eye(1), np.zeros(1), np.eye(1), np.ones(1))
+
+
+def _refresh_numba() -> None:
+    """Initialise numba's target (its registries; it also imports scipy.linalg for BLAS), which
+    the first compile or cache load in a process does (about 0.5 s): once, before a fork."""
+    try:
+        from numba.core.registry import cpu_target
+
+        cpu_target.target_context.refresh()
+    except (ImportError, AttributeError):
+        pass
+
+
+def start_helper(
+    model: VehicleParams,
+    kernels: tuple[object, ...] = (_fdi_kernel, _step),
+    target: Callable[[VehicleParams], None] = _compile_part_b,
+) -> multiprocessing.process.BaseProcess | None:
+    """Fork the helper that runs ``target`` (:func:`_compile_part_b`: numba compiles its kernels
+    into its on-disk cache), if the cache does not hold ``kernels`` yet and the machine has more
+    than one core; None otherwise (nothing to compile, or no cache to share it through)."""
+    if _cached(kernels) is not False or (os.cpu_count() or 1) < 2:
+        return None
+    if "fork" not in multiprocessing.get_all_start_methods():
+        return None
+    _refresh_numba()
+    try:
+        proc = multiprocessing.get_context("fork").Process(target=target, args=(model,), name="ftc-warmup", daemon=True)
+        proc.start()
+    except OSError:
+        return None
+    return proc
+
+
+def warm_up(model: VehicleParams, parallel: bool = False) -> None:
+    """``parallel``: with a cold cache, compile part of the kernels in a forked helper process
+    meanwhile (see the module's docstring; only where this process may fork: no threads of its
+    own that hold locks, e.g. the autopilot process before its links start).
+
+    Run the frame path (a scratch autopilot core on synthetic sensor frames, the control
     cascade), the position filter's kernels (GPS and baro fused), the allocator (nominal and partial), the rotor fault
     detector (in the air) and the spinning controller's MPC after a loss of rotor 1 (OSQP set-up
     and solves) on scratch objects for ``model``; nothing of the flight's state is touched. The
     planned spin-up is not run here: planning once costs more than a second of wall time (its
     cost at the switch is what the frame budget reports)."""
+    helper = start_helper(model) if parallel else None
+    if helper is not None:
+        print("autopilot: compiling the flight kernels (numba, once: they are cached), in two processes", flush=True)
+        t0 = time.perf_counter()
+    _warm_part_a(model)
+    if helper is not None:
+        helper.join()
+        if helper.exitcode != 0:
+            print(f"autopilot: the kernel-compiling helper stopped (exit code {helper.exitcode})", file=sys.stderr)
+    _compile_part_b(model)  # from the cache when the helper compiled it
+    spin = SpinController(model, (0,), SpinConfig(spinup_plan=False))
+    sp = PositionSetpoint((0.0, 0.0, -10.0))
+    for k in range(WARM_FRAMES):
+        st = FlightState(k * 4000, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -9.80665))
+        spin.update(st, sp, 0.004)
+    if helper is not None:
+        print(f"autopilot: flight kernels ready in {time.perf_counter() - t0:.1f} s", flush=True)
+
+
+def _warm_part_a(model: VehicleParams) -> None:
+    """The frame path on a scratch core and the allocator (this process's part of a cold compile)."""
     # the frame path on a scratch core: estimator (both filters), sensor checks, commander
     ap = Autopilot(model, ParamStore())
     for k in range(2 * WARM_FRAMES):
@@ -59,14 +162,3 @@ def warm_up(model: VehicleParams) -> None:
     alloc.allocate(wrench)
     alloc.allocate(wrench, (0.5,) + (1.0,) * (n - 1))
     alloc.allocate(wrench, (0.5,) + (1.0,) * (n - 1), keep_yaw=False)
-
-    det = RotorFaultDetector(model, FdiConfig())
-    w = (model.hover_speed_rad_s,) * n
-    for k in range(WARM_FRAMES):
-        det.update(k * 4000, (0.0, 0.0, 0.0), (0.0, 0.0, -9.80665), w, True)
-
-    spin = SpinController(model, (0,), SpinConfig(spinup_plan=False))
-    sp = PositionSetpoint((0.0, 0.0, -10.0))
-    for k in range(WARM_FRAMES):
-        st = FlightState(k * 4000, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -9.80665))
-        spin.update(st, sp, 0.004)

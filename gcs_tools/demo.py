@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -143,6 +144,18 @@ def demo_settings(args: argparse.Namespace) -> tuple[str, int, float]:
     )
 
 
+def _preload_plotting() -> None:
+    """Import matplotlib (Agg) and the plotting module: about a second of CPU that the figure at
+    the end would otherwise add to the demo's wall time; run in a thread while the pair flies
+    (the ground station mostly waits on its sockets meanwhile)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401
+
+    import gcs_tools.plot  # noqa: F401
+
+
 def main(args: argparse.Namespace) -> int:
     out_dir = Path(getattr(args, "out", "./ftc_demo_out")).resolve()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -175,6 +188,7 @@ def main(args: argparse.Namespace) -> int:
         clocked=True,
         starting=starting,
     ) as pair:
+        threading.Thread(target=_preload_plotting, name="preload-plotting", daemon=True).start()
         fig = fly(pair.gcs, plan, say)
         summary_path = pair.summary_path
     wall = time.monotonic() - wall0

@@ -280,7 +280,17 @@ def plot_tlog(path: str | Path, out_png: str | Path, title: str | None = None) -
     if not panels:
         raise ValueError(f"{path}: none of the plotted messages (ATTITUDE, actuator outputs, positions) found")
 
-    fig, axes = plt.subplots(len(panels), 1, figsize=(10, 2.3 * len(panels) + 0.8), sharex=True, squeeze=False)
+    # fixed margins in inches instead of tight_layout (which measures every tick label of every
+    # panel first: about a third of the figure's time): left for the y labels, top for the title,
+    # between the panels for their titles, bottom for the x labels
+    n_p = len(panels)
+    height_in = 2.3 * n_p + 0.8
+    top_in, bottom_in, gap_in = 0.45, 0.55, 0.5
+    axes_in = (height_in - top_in - bottom_in - (n_p - 1) * gap_in) / n_p
+    fig, axes = plt.subplots(n_p, 1, figsize=(10, height_in), sharex=True, squeeze=False)
+    fig.subplots_adjust(
+        left=0.1, right=0.985, top=1.0 - top_in / height_in, bottom=bottom_in / height_in, hspace=gap_in / axes_in
+    )
     labels = {
         "euler.roll": "roll φ",
         "euler.pitch": "pitch θ",
@@ -321,8 +331,7 @@ def plot_tlog(path: str | Path, out_png: str | Path, title: str | None = None) -
             color={"mode": "dimgray", "armed": "green"}.get(ev.kind, "red"),
         )
     axes[-1, 0].set_xlabel("time since boot [s]")
-    fig.suptitle(title or Path(path).name, fontsize=10)
-    fig.tight_layout()
+    fig.suptitle(title or Path(path).name, fontsize=10, y=1.0 - 0.12 / height_in, va="top")
     fig.savefig(out_png, dpi=110)
     plt.close(fig)
     return data
