@@ -162,3 +162,40 @@ def _warm_part_a(model: VehicleParams) -> None:
     alloc.allocate(wrench)
     alloc.allocate(wrench, (0.5,) + (1.0,) * (n - 1))
     alloc.allocate(wrench, (0.5,) + (1.0,) * (n - 1), keep_yaw=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m autopilot.warmup [--vehicle eth]``: compile (or load) the autopilot's kernels
+    and prepare its failure controllers with the default parameters, as a start does (the spin-up
+    plans it lacks are computed into the user's store), and say how long it took."""
+    import argparse
+
+    from autopilot.plan_cache import DiskPlanCache, default_dir
+    from ftc_common.blas import one_blas_thread
+    from ftc_common.vehicle import VehicleFileError, load_vehicle
+
+    ap = argparse.ArgumentParser(prog="python -m autopilot.warmup", description=main.__doc__)
+    ap.add_argument("--vehicle", default="eth", help="preset name or vehicle TOML file")
+    args = ap.parse_args(argv)
+    one_blas_thread()
+    try:
+        model = load_vehicle(args.vehicle)
+    except VehicleFileError as e:
+        print(f"autopilot.warmup: vehicle refused: {e}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    warm_up(model, parallel=True)
+    t1 = time.perf_counter()
+    cache = DiskPlanCache(default_dir())
+    for _ in Autopilot(model, ParamStore()).prepare_spin(cache):
+        pass
+    print(
+        f"autopilot: kernels ready in {t1 - t0:.1f} s, failure controllers in {time.perf_counter() - t1:.1f} s "
+        f"({cache.saved} spin-up plan(s) computed, {cache.loaded} loaded)",
+        flush=True,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,7 +1,7 @@
 """The ``ftc`` console command: ground-station tools speaking MAVLink (pymavlink) only.
 
 Subcommands: sitl, keygen, watch, cmd, param, inject, tune, record, replay, plot, demo, figures,
-campaign. Every tool that talks to a vehicle takes ``--connect`` (a pymavlink connection string, default
+campaign, warmup. Every tool that talks to a vehicle takes ``--connect`` (a pymavlink connection string, default
 ``udpin:0.0.0.0:14550`` as QGroundControl listens) and works against a real PX4 SITL as well.
 """
 
@@ -195,6 +195,8 @@ def build_parser() -> argparse.ArgumentParser:
     from gcs_tools.campaign import add_arguments as _campaign_arguments
     from gcs_tools.figures import add_arguments as _figure_arguments
 
+    p = sub.add_parser("warmup", help="compile the flight kernels of both processes ahead (numba, once)")
+    p.add_argument("--vehicle", default="eth", help="vehicle name or TOML file (default eth)")
     _campaign_arguments(sub.add_parser("campaign", help="seeded fault flights on Dask: results table, summary, plots"))
 
     _figure_arguments(sub.add_parser("figures", help="regenerate the report's figures 4.x and 5.x as PNGs"))
@@ -258,6 +260,10 @@ def _run(args: argparse.Namespace) -> int:
             ),
             out,
         )
+    if args.command == "warmup":
+        from gcs_tools.warmup import run_warmup
+
+        return run_warmup(args.vehicle)
     if args.command == "keygen":
         return _keygen(Path(args.file), args.force, out)
     if args.command == "campaign":

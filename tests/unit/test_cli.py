@@ -207,6 +207,7 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str]:
         ["replay", "in.tlog", "--speed", "0", "--out", "udp:127.0.0.1:14551"],
         ["plot", "in.tlog", "-o", "out.png"],
         ["demo", "--out", "d", "--vehicle", "eth", "--seed", "1"],
+        ["warmup", "--vehicle", "iris"],
     ],
 )
 def test_every_subcommand_parses(argv: list[str]) -> None:

@@ -10,10 +10,13 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 from autopilot.fdi import _fdi_kernel
 from autopilot.ftc.spinup_plan import _step
 from autopilot.warmup import _cached, _compile_part_b, start_helper
 from ftc_common.vehicle import load_vehicle
+from gcs_tools import cli
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -65,3 +68,16 @@ def test_a_cold_cache_is_told_and_the_helper_fills_it(tmp_path: Path) -> None:
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(tmp_path)])
     res = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and res.stdout.strip().endswith("ok"), res.stdout + res.stderr
+
+
+def test_ftc_warmup_refuses_an_unknown_vehicle_naming_it(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["warmup", "--vehicle", "no-such-vehicle"]) == 2
+    out = capsys.readouterr().out
+    assert "vehicle refused" in out and "no-such-vehicle" in out
+
+
+def test_ftc_warmup_readies_both_processes_kernels(capsys: pytest.CaptureFixture[str]) -> None:
+    """With the kernels in the cache (this suite's) both processes load them and say so."""
+    assert cli.main(["warmup"]) == 0
+    out = capsys.readouterr().out
+    assert "sim: kernels ready" in out and "autopilot: kernels ready" in out and "done in" in out
