@@ -10,8 +10,8 @@ before it flies; so does the autopilot process, before its first packet to the s
 free-running simulator's clock starts with that packet).
 
 A first run compiles about 20 s of CPU time of kernels, one after the other (numba compiles on
-one thread). ``warm_up(model, parallel=True)`` (the autopilot process) halves that on a
-multi-core machine when the cache is cold: a forked helper process compiles the rotor fault
+one thread). ``warm_up(model, parallel=True)`` (the autopilot process) splits that in two when
+the cache is cold and the machine has a core to spare (see :func:`start_helper`): a forked helper process compiles the rotor fault
 detector's and the spin-up planner's kernels into numba's on-disk cache (:func:`_compile_part_b`)
 while this process compiles the rest; then this process runs the whole warm-up as before and
 loads the helper's kernels from the cache. The kernels and what they compute are the same
@@ -88,11 +88,17 @@ def start_helper(
     model: VehicleParams,
     kernels: tuple[object, ...] = (_fdi_kernel, _step),
     target: Callable[[VehicleParams], None] = _compile_part_b,
+    need_free_core: bool = True,
 ) -> multiprocessing.process.BaseProcess | None:
     """Fork the helper that runs ``target`` (:func:`_compile_part_b`: numba compiles its kernels
-    into its on-disk cache), if the cache does not hold ``kernels`` yet and the machine has more
-    than one core; None otherwise (nothing to compile, or no cache to share it through)."""
-    if _cached(kernels) is not False or (os.cpu_count() or 1) < 2:
+    into its on-disk cache), if the cache does not hold ``kernels`` yet and the machine has a core
+    to spare: more than one, and (``need_free_core``) a 1-minute load average below the cores
+    minus one (on a busy machine the helper only adds its share of compiles both halves need,
+    2-4 s of CPU, measured: no gain at a load of 3 on 2 cores). None otherwise."""
+    cores = os.cpu_count() or 1
+    if _cached(kernels) is not False or cores < 2:
+        return None
+    if need_free_core and os.getloadavg()[0] > cores - 1:
         return None
     if "fork" not in multiprocessing.get_all_start_methods():
         return None

@@ -53,7 +53,9 @@ def test_a_cold_cache_is_told_and_the_helper_fills_it(tmp_path: Path) -> None:
 
         assert _cached((_fdi_kernel,)) is False, "a fresh cache holds the detector's kernel?"
         assert _cached((tiny_kernel.twice,)) is False
-        helper = start_helper(load_vehicle("eth"), (tiny_kernel.twice,), lambda model: tiny_kernel.twice(1.5))
+        helper = start_helper(
+            load_vehicle("eth"), (tiny_kernel.twice,), lambda model: tiny_kernel.twice(1.5), need_free_core=False
+        )
         assert helper is not None, "no helper for a cold cache"
         helper.join()
         assert helper.exitcode == 0
