@@ -11,12 +11,12 @@ free-running simulator's clock starts with that packet).
 
 A first run compiles about 20 s of CPU time of kernels, one after the other (numba compiles on
 one thread). ``warm_up(model, parallel=True)`` (the autopilot process) splits that in two when
-the cache is cold and the machine has a core to spare (see :func:`start_helper`): a forked helper process compiles the rotor fault
-detector's and the spin-up planner's kernels into numba's on-disk cache (:func:`_compile_part_b`)
-while this process compiles the rest; then this process runs the whole warm-up as before and
-loads the helper's kernels from the cache. The kernels and what they compute are the same
-either way (the cache holds what a compile here would give); a helper that fails only costs
-its time (this process compiles what is missing itself).
+the cache is cold and the machine has a core to spare (see :func:`start_helper`): a forked
+helper process compiles the rotor fault detector's, the spin-up planner's and Hildreth's kernels
+into numba's on-disk cache (:func:`_compile_part_b`) while this process compiles the rest; then
+this process runs the whole warm-up as before and loads the helper's kernels from the cache. The
+kernels and what they compute are the same either way (the cache holds what a compile here would
+give); a helper that fails only costs its time (this process compiles what is missing itself).
 """
 
 from __future__ import annotations
