@@ -37,6 +37,9 @@ IMPLEMENTED_MODES = frozenset(
 )
 
 
+_IN_AIR_STATES = frozenset({LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING})
+
+
 class Demand(Enum):
     """What the motors should do."""
 
@@ -93,6 +96,8 @@ class Commander:
         self.home_lat_deg = 0.0
         self.home_lon_deg = 0.0
         self._state: FlightState | None = None
+        # the last hold output (LOITER / POSCTL): reused while the hold point and heading stay
+        self._hold_out: CommanderOutput | None = None
 
     # ----------------------------------------------------------------- helpers
     def _say(self, sev: Severity, text: str) -> None:
@@ -103,7 +108,7 @@ class Commander:
 
     @property
     def in_air(self) -> bool:
-        return self.landed_state in (LandedState.IN_AIR, LandedState.TAKEOFF, LandedState.LANDING)
+        return self.landed_state in _IN_AIR_STATES
 
     def _enter(self, mode: Px4Mode, state: FlightState | None) -> None:
         if mode == self.mode:
@@ -352,7 +357,11 @@ class Commander:
 
         # LOITER / POSCTL (no sticks here: hold), and TAKEOFF reached
         self.landed_state = LandedState.IN_AIR
-        return CommanderOutput(Demand.FLY, PositionSetpoint(hold, yaw_rad=self.yaw_sp))
+        out = self._hold_out
+        if out is None or out.setpoint.pos_ned_m is not hold or out.setpoint.yaw_rad != self.yaw_sp:
+            # (the records are immutable: the same one is handed out while nothing changed)
+            self._hold_out = out = CommanderOutput(Demand.FLY, PositionSetpoint(hold, yaw_rad=self.yaw_sp))
+        return out
 
     def land_step(self, state: FlightState, t: int) -> CommanderOutput:
         """One step of the landing (AUTO.LAND, and the end of RTL or a mission's NAV_LAND)."""

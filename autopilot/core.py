@@ -613,7 +613,7 @@ class Autopilot:
         imu: ImuFrame,
         gps: GpsFix | None,
         gps_ned: tuple[tuple[float, float, float], tuple[float, float, float]] | None,
-    ) -> Any:
+    ) -> None:
         """Sensor fault checks on this frame, then the estimator on the sensors still trusted."""
         fdi = self.sensor_fdi
         est = self.estimator
@@ -661,12 +661,11 @@ class Autopilot:
             model_w = self._propagate_model_rates()
         else:
             self._model_omega = est.omega
-        out = est.update(imu, gps_use, trust, model_f, model_w, down)
+        est.step(imu, gps_use, trust, model_f, model_w, down)
         if fdi.events:
             for ev in fdi.drain_events():
                 self._on_sensor_event(ev)
         self._sensor_failsafe(t)
-        return out
 
     def _propagate_model_rates(self) -> tuple[float, float, float]:
         """Body rates from the torque set point (rigid body, the autopilot's model) while the
@@ -822,18 +821,18 @@ class Autopilot:
                 gps.fix_type,
                 gps.satellites_visible,
             )
+        est = self.estimator
         if int(self.params.get("SENS_FDI_EN")) == 1:
-            est = self._sensor_checked_update(imu, gps, gps_ned)
+            self._sensor_checked_update(imu, gps, gps_ned)
         else:
-            est = self.estimator.update(imu, gps_ned)
+            est.step(imu, gps_ned)
         if int(self.params.get("SYS_GT_CTRL")) == 1 and truth is not None:
             state = FlightState(
-                t, truth.quat_wxyz, truth.omega_frd_rad_s, truth.pos_ned_m, truth.vel_ned_m_s, est.accel_frd_m_s2
+                t, truth.quat_wxyz, truth.omega_frd_rad_s, truth.pos_ned_m, truth.vel_ned_m_s, est.accel
             )
         else:
-            state = FlightState(
-                t, est.quat_wxyz, est.omega_frd_rad_s, est.pos_ned_m, est.vel_ned_m_s, est.accel_frd_m_s2
-            )
+            pos, vel = est.pos.pos_vel()
+            state = FlightState(t, est.att.q, est.omega, pos, vel, est.accel)
         self.state = state
 
         cmd_out = self.commander.update(state, dt)

@@ -36,6 +36,7 @@ Vec3 = tuple[float, float, float]
 BARO_OFFSET_TAU_S = 5.0  # time constant of the baro-to-GPS height offset learned in flight [s]
 Array = npt.NDArray[np.float64]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_NO_WORKSPACE = np.zeros(0)  # the frame kernel's workspace when it does not predict
 
 
 @intrinsic
@@ -204,6 +205,52 @@ def _attitude_step(
     return qn, (bx, by, bz), (wx, wy, wz), yaw_err, mag_used
 
 
+# the position filter's flat workspace (one array: one argument of the frame's kernel): offsets
+_WX, _WPXY, _WPZ, _WF, _WQ, _WA, _WKIN, _W_SIZE = 0, 9, 18, 27, 36, 45, 48, 51
+
+
+@numba.njit(cache=True)
+def _estimate_step(
+    q: Quat,
+    bias: Vec3,
+    dt: float,
+    gyro: Vec3,
+    use_accel: bool,
+    accel: Vec3,
+    use_mag: bool,
+    mag: Vec3,
+    kin_accel_ned: Vec3,
+    w_acc: float,
+    acc_weight_scale: float,
+    w_mag: float,
+    mag_declination_rad: float,
+    learn_bias: bool,
+    w_gyro_bias: float,
+    gyro_bias_max_rad_s: float,
+    predict: bool,
+    f_frd: Vec3,
+    w: Array,
+) -> tuple[Quat, Vec3, Vec3, float, bool]:
+    """The estimator's frame in one call: the attitude filter step (:func:`_attitude_step`,
+    same returns) and, if ``predict``, the position filter's prediction with the specific force
+    ``f_frd`` [m/s^2, body] rotated by the new attitude, plus gravity (:func:`_kf_predict` on
+    the workspace ``w``, layout ``_W*``)."""
+    out = _attitude_step(
+        q, bias, dt, gyro, use_accel, accel, use_mag, mag, kin_accel_ned, w_acc, acc_weight_scale, w_mag,
+        mag_declination_rad, learn_bias, w_gyro_bias, gyro_bias_max_rad_s,
+    )  # fmt: skip
+    if predict:
+        a_w = quat_rotate(out[0], f_frd)
+        w[_WA] = a_w[0]
+        w[_WA + 1] = a_w[1]
+        w[_WA + 2] = a_w[2] + GRAVITY_M_S2
+        _kf_predict(
+            w[_WX:_WPXY].reshape(3, 3), w[_WPXY:_WPZ].reshape(3, 3), w[_WPZ:_WF].reshape(3, 3),
+            w[_WF:_WQ].reshape(3, 3), w[_WQ:_WA].reshape(3, 3), w[_WA:_WKIN], dt, w[_WKIN:_W_SIZE],
+        )  # fmt: skip
+    return out
+
+
 @dataclass(frozen=True)
 class AttitudeGains:
     """Complementary filter weights (PX4 ATT_W_ACC, ATT_W_MAG, ATT_W_GYRO_BIAS) [1/s]."""
@@ -268,20 +315,47 @@ class AttitudeEstimator:
         ``kin_accel_ned`` is the vehicle's kinematic acceleration in NED from the position
         filter, so that the accelerometer is compared with the specific force it should show.
         """
+        return self.update_and_predict(dt, gyro, accel, mag, kin_accel_ned, None, None)
+
+    def update_and_predict(
+        self,
+        dt: float,
+        gyro: Vec3,
+        accel: Vec3 | None,
+        mag: Vec3 | None,
+        kin_accel_ned: Vec3,
+        f_frd: Vec3 | None,
+        pos: PositionEstimator | None,
+    ) -> Vec3:
+        """:meth:`update`, then (``f_frd`` and ``pos`` given) ``pos``'s prediction over ``dt``
+        with the specific force ``f_frd`` [m/s^2, body] rotated by the new attitude, in one
+        kernel call (:func:`_estimate_step`); returns the bias-corrected body rates [rad/s]."""
         g = self.gains
         use_accel = accel is not None and g.w_acc > 0.0
         use_mag = mag is not None and g.w_mag > 0.0
         learn = self.bias_learning and g.w_gyro_bias > 0.0
-        q, bias, rates, yaw_err, mag_used = _attitude_step(
+        if pos is not None and f_frd is not None:
+            pos._matrices(dt)
+            w = pos._w
+            predict = True
+        else:
+            w = _NO_WORKSPACE
+            predict = False
+        q, bias, rates, yaw_err, mag_used = _estimate_step(
             self.q, self.gyro_bias, dt, gyro, use_accel, accel if accel is not None else _ZERO3, use_mag,
             mag if mag is not None else _ZERO3, kin_accel_ned, g.w_acc, self.acc_weight_scale, g.w_mag,
-            g.mag_declination_rad, learn, g.w_gyro_bias, g.gyro_bias_max_rad_s,
+            g.mag_declination_rad, learn, g.w_gyro_bias, g.gyro_bias_max_rad_s, predict,
+            f_frd if f_frd is not None else _ZERO3, w,
         )  # fmt: skip
         self.q = q
         if learn:
             self.gyro_bias = bias
         if mag_used:
             self.yaw_innovation_rad = yaw_err
+        if predict:
+            assert pos is not None
+            k = w[_WKIN:_W_SIZE].tolist()
+            pos.kin_accel_ned = (k[0], k[1], k[2])
         return rates
 
 
@@ -307,19 +381,24 @@ class PositionEstimator:
     def __init__(self, noise: PositionNoise, use_gps_height: bool = True) -> None:
         self.noise = noise
         self.use_gps_height = use_gps_height
-        self.X = np.zeros((3, 3))
-        self.P_xy = np.diag([1.0, 1.0, 0.1])
-        self.P_z = np.diag([1.0, 1.0, 0.1])
+        # one flat workspace (layout ``_W*``); X, the covariances, F and Q are views of it
+        self._w = np.zeros(_W_SIZE)
+        self.X = self._w[_WX:_WPXY].reshape(3, 3)
+        self.P_xy = self._w[_WPXY:_WPZ].reshape(3, 3)
+        self.P_z = self._w[_WPZ:_WF].reshape(3, 3)
+        self.P_xy[...] = np.diag([1.0, 1.0, 0.1])
+        self.P_z[...] = np.diag([1.0, 1.0, 0.1])
         self.initialised = False
         self.baro_offset_m = 0.0
         self.kin_accel_ned: Vec3 = (0.0, 0.0, 0.0)
         self._baro_offset_init = False
         self._baro_offset_k = 0.004 / BARO_OFFSET_TAU_S
         self._dt = -1.0
-        self._F = np.eye(3)
-        self._Q = np.zeros((3, 3))
-        self._a = np.zeros(3)  # scratch: the prediction's input acceleration
-        self._kin = np.zeros(3)  # scratch: the prediction's bias-corrected acceleration
+        self._F = self._w[_WF:_WQ].reshape(3, 3)
+        self._F[...] = np.eye(3)
+        self._Q = self._w[_WQ:_WA].reshape(3, 3)
+        self._a = self._w[_WA:_WKIN]  # scratch: the prediction's input acceleration
+        self._kin = self._w[_WKIN:_W_SIZE]  # scratch: the prediction's bias-corrected acceleration
 
     def reset(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3) -> None:
         self.X[0, :] = pos_ned_m
@@ -331,11 +410,11 @@ class PositionEstimator:
         if dt == self._dt:
             return
         self._dt = dt
-        self._F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+        self._F[...] = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
         qa = self.noise.accel_m_s2**2
         qb = self.noise.accel_bias_m_s3**2
         G = np.array([0.5 * dt * dt, dt, 0.0])
-        self._Q = np.outer(G, G) * qa + np.diag([0.0, 0.0, qb * dt])
+        self._Q[...] = np.outer(G, G) * qa + np.diag([0.0, 0.0, qb * dt])
 
     def predict(self, dt: float, accel_ned_m_s2: Vec3) -> None:
         """Propagate with the measured acceleration in NED (R f + g) [m/s^2]."""
@@ -388,7 +467,7 @@ class PositionEstimator:
         the accelerometer bias estimate is kept."""
         self.X[0, :2] = pos_ned_m[:2]
         self.X[1, :2] = vel_ned_m_s[:2]
-        self.P_xy = np.diag([self.noise.gps_pos_m**2, self.noise.gps_vel_m_s**2, float(self.P_xy[2, 2])])
+        self.P_xy[...] = np.diag([self.noise.gps_pos_m**2, self.noise.gps_vel_m_s**2, float(self.P_xy[2, 2])])
 
     @property
     def pos_var_h_m2(self) -> float:
@@ -403,6 +482,11 @@ class PositionEstimator:
     def vel_var_m2(self) -> float:
         """Variance of each horizontal velocity component [(m/s)^2]."""
         return float(self.P_xy[1, 1])
+
+    def pos_vel(self) -> tuple[Vec3, Vec3]:
+        """(position [m], velocity [m/s]) NED, as :attr:`pos_ned_m` and :attr:`vel_ned_m_s`."""
+        r = self._w[_WX : _WX + 6].tolist()
+        return (r[0], r[1], r[2]), (r[3], r[4], r[5])
 
     @property
     def pos_ned_m(self) -> Vec3:
@@ -470,7 +554,23 @@ class Estimator:
         model_omega_frd_rad_s: Vec3 | None = None,
         baro_down_m: float | None = None,
     ) -> EstimatorOutput:
-        """One frame: IMU always, GPS (already converted to NED about home) when a fix came.
+        """One frame (:meth:`step`) and its estimate as a record."""
+        self.step(imu, gps_ned, trust, model_accel_frd_m_s2, model_omega_frd_rad_s, baro_down_m)
+        pos, vel = self.pos.pos_vel()
+        return EstimatorOutput(imu.time_us, self.att.q, self.omega, pos, vel, self.accel)
+
+    def step(
+        self,
+        imu: ImuFrame,
+        gps_ned: tuple[Vec3, Vec3] | None,
+        trust: SensorTrust = TRUST_ALL,
+        model_accel_frd_m_s2: Vec3 | None = None,
+        model_omega_frd_rad_s: Vec3 | None = None,
+        baro_down_m: float | None = None,
+    ) -> None:
+        """One frame: IMU always, GPS (already converted to NED about home) when a fix came; the
+        estimate is then in ``att.q``, ``omega``, ``pos`` (:meth:`PositionEstimator.pos_vel`) and
+        ``accel`` (what :meth:`update` returns as a record).
 
         ``trust`` says which sensors the fault detector still trusts; an untrusted one is not
         used: without GPS the position is dead-reckoned (its covariance grows) and the height
@@ -489,26 +589,27 @@ class Estimator:
         else:
             gyro = model_omega_frd_rad_s if model_omega_frd_rad_s is not None else self.omega
         mag = imu.mag_frd_gauss if fu & FIELDS_MAG == FIELDS_MAG and trust.mag else None
+        pos = self.pos
         held_bias = None
-        if not trust.accel and self.pos.initialised:
-            held_bias = self.pos.X[2].copy()  # not observable from a modelled specific force: held
+        if not trust.accel and pos.initialised:
+            held_bias = pos.X[2].copy()  # not observable from a modelled specific force: held
         if not self.att.initialised:
             if accel is not None and mag is not None:
                 self.att.init_from(accel, mag)
         elif 0.0 < dt < 0.1:
-            self.omega = self.att.update(dt, gyro, accel, mag, self.pos.kin_accel_ned)
             f = accel if accel is not None else (None if trust.accel else model_accel_frd_m_s2)
+            # the attitude step and (with a specific force) the position prediction: one kernel call
+            self.omega = self.att.update_and_predict(
+                dt, gyro, accel, mag, pos.kin_accel_ned, f, pos if f is not None else None
+            )
             if f is not None:
                 self.accel = f
-                a_w = quat_rotate(self.att.q, f)
-                self.pos.predict(dt, (a_w[0], a_w[1], a_w[2] + GRAVITY_M_S2))
-        gps_height = self.pos.use_gps_height if trust.baro else True
+        gps_height = pos.use_gps_height if trust.baro else True
         if gps_ned is not None and trust.gps:
-            self.pos.update_gps(gps_ned[0], gps_ned[1], gps_height)
+            pos.update_gps(gps_ned[0], gps_ned[1], gps_height)
             self.gps_ok = True
         down = self.baro_down_m(imu) if baro_down_m is None else baro_down_m
         if down is not None and trust.baro:
-            self.pos.update_baro(down, None if trust.gps else True)
+            pos.update_baro(down, None if trust.gps else True)
         if held_bias is not None:
-            self.pos.X[2] = held_bias
-        return EstimatorOutput(t, self.att.q, self.omega, self.pos.pos_ned_m, self.pos.vel_ned_m_s, self.accel)
+            pos.X[2] = held_bias

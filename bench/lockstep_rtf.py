@@ -12,7 +12,14 @@ Run: ``python bench/lockstep_rtf.py [--quick] [--vehicle eth]``. Prints tables:
    HIL_ACTUATOR_CONTROLS encode and decode);
 3. the real processes over UDP at ``--speed 0``: simulated time (HIL_STATE_QUATERNION
    ``time_usec`` and SYSTEM_TIME ``time_boot_ms``) against the wall clock over ~20 s (5 s quick);
-4. at ``--speed 1``: simulated minus wall time (drift) over 60 s (15 s quick).
+4. at ``--speed 1``: simulated minus wall time (drift) over 60 s (15 s quick);
+5. ``--trace-out f.npz`` / ``--trace-in f.npz``: the autopilot core's determinism check. Five
+   in-process flights (take-off, hold, a 3 m step and a landing; a complete loss of rotor 1 in
+   gusts; a partial loss of rotor 2; GPS, baro and magnetometer faults; an accelerometer fault)
+   recorded frame by frame (the actuator answer, the state flown on, the wrench, the rotor
+   detector's estimates, the telemetry snapshot, the status texts) and stored, or compared with
+   a stored run (largest difference per record; 0 when the change kept every floating-point
+   operation). ``--trace-only`` skips the speed tables.
 
 Wall time is ``time.perf_counter`` / ``time.monotonic`` here (this is a benchmark edge).
 """
@@ -35,10 +42,13 @@ import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from autopilot.interfaces import BatteryState, VehicleSnapshot  # noqa: E402
 from ftc_common.vehicle import load_vehicle  # noqa: E402
 from gcs_tools.inprocess import InProcessPair  # noqa: E402
 from gcs_tools.scripted import sitl_pair  # noqa: E402
 from sim import physics as ph  # noqa: E402
+from sim.config import SimConfig, WindConfig  # noqa: E402
+from sim.faults import FailureType, FailureUnit, ScheduledFault  # noqa: E402
 
 GROUPS = (
     ("physics (sim/physics.py, numba)", ("sim/physics.py",)),
@@ -362,11 +372,166 @@ def udp_speed1_drift(
     return rows, lag, lead
 
 
+# the determinism check's flights: (name, sim config, takeoff altitude [m], end [s], scripted
+# actions (time [s], what): "step" moves the hold point 3 m north, "land" commands NAV_LAND)
+_M, _S = FailureUnit.SYSTEM_MOTOR, FailureType
+_TRACE_FLIGHTS: tuple[tuple[str, SimConfig, float, float, tuple[tuple[float, str], ...]], ...] = (
+    ("hold_step_land", SimConfig(), 5.0, 32.0, ((12.0, "step"), (20.0, "land"))),
+    (
+        "complete_loss_gusts",
+        SimConfig(wind=WindConfig(gust_std_m_s=0.5), faults=(ScheduledFault(11.0, _M, _S.OFF, 1),)),
+        10.0,
+        19.0,
+        ((16.0, "land"),),
+    ),
+    ("partial_loss", SimConfig(faults=(ScheduledFault(11.0, _M, _S.WRONG, 2, 0.6),)), 10.0, 16.0, ()),
+    (
+        "sensor_faults",
+        SimConfig(
+            faults=(
+                ScheduledFault(10.0, FailureUnit.SENSOR_GPS, _S.GARBAGE, 1),
+                ScheduledFault(12.0, FailureUnit.SENSOR_GPS, _S.OK, 1),
+                ScheduledFault(13.0, FailureUnit.SENSOR_BARO, _S.STUCK, 1),
+                ScheduledFault(15.0, FailureUnit.SENSOR_MAG, _S.GARBAGE, 1),
+            )
+        ),
+        10.0,
+        19.0,
+        (),
+    ),
+    ("accel_fault", SimConfig(faults=(ScheduledFault(10.0, FailureUnit.SENSOR_ACCEL, _S.STUCK, 1),)), 10.0, 14.0, ()),
+)
+
+
+_WALL_EXTRA = frozenset({"MPC_SOLVE_US", "PLAN_MS"})  # wall-clock figures in the snapshot's extra
+
+
+def _snapshot_row(s: VehicleSnapshot) -> tuple[float, ...]:
+    """The snapshot's numbers (telemetry), flattened (without the solver's and planner's wall times)."""
+    est = s.estimator
+    r = s.rotors
+    extra = tuple(v for k, v in sorted(s.extra.items()) if k not in _WALL_EXTRA)
+    est_row: tuple[float, ...] = ()
+    if est is not None:
+        est_row = (
+            est.flags, est.vel_ratio, est.pos_horiz_ratio, est.pos_vert_ratio, est.mag_ratio,
+            est.pos_horiz_accuracy_m, est.pos_vert_accuracy_m,
+        )  # fmt: skip
+    return (
+        s.time_us, float(s.armed), float(s.mode.main_mode), float(s.mode.sub_mode), float(s.landed_state),
+        float(s.system_status), *s.quat_wxyz, *s.euler_rad, *s.omega_frd_rad_s, *s.pos_ned_m, *s.vel_ned_m_s,
+        s.lat_deg, s.lon_deg, s.alt_msl_m, s.sensors_health, s.thrust_sp_n, *s.torque_sp_n_m,
+        *r.command_norm, *r.speed_cmd_rad_s, *r.effectiveness_est, *(float(f) for f in r.failed), *est_row,
+        len(extra), *extra,
+    )  # fmt: skip
+
+
+def trace_flight(
+    vehicle: str, cfg: SimConfig, alt_m: float, end_s: float, actions: tuple[tuple[float, str], ...]
+) -> dict[str, np.ndarray]:
+    """One in-process flight (seed 3), recorded frame by frame (see the module docstring)."""
+    pair = InProcessPair(vehicle, seed=3, sim_config=cfg, log=False)
+    if not pair.arm_and_takeoff(alt_m):
+        raise RuntimeError("the in-process pair did not take off")
+    ap = pair.ap
+    todo = sorted(actions)
+    cmds, states, wrenches, lams, snaps = [], [], [], [], []
+    texts: list[str] = []
+    while pair.t_s < end_s:
+        while todo and pair.t_s >= todo[0][0] - 1e-9:
+            _, what = todo.pop(0)
+            if what == "land":
+                pair.command(21)  # MAV_CMD_NAV_LAND
+            else:
+                x, y, z = ap.commander.hold_sp
+                ap.commander.set_hold_target((x + 3.0, y, z))
+        fr = pair.sim.sensor_frame()
+        bat = fr.battery
+        b = None
+        if bat is not None:
+            b = BatteryState(bat.voltage_v, bat.current_a, bat.remaining_pct / 100.0, bat.consumed_mah)
+        out = ap.on_frame(fr.imu, fr.gps, fr.truth, b, fr.esc)
+        for req in ap.sim_requests:
+            p = req.params
+            pair.sim.inject(p[0], p[1], p[2], p[3], p[4])
+        ap.sim_requests.clear()
+        pair.sim.advance(out)
+        st = ap.state
+        cmds.append((out.time_us, float(out.armed), *out.controls, *ap.speed_cmd))
+        if st is not None:
+            states.append((*st.quat_wxyz, *st.omega_frd_rad_s, *st.pos_ned_m, *st.vel_ned_m_s, *st.accel_frd_m_s2))
+        wrenches.append((ap.wrench.thrust_n, *ap.wrench.torque_n_m))
+        fs = ap.fault_status
+        lams.append(fs.effectiveness_est if fs is not None else (1.0,) * ap.model.n_rotors)
+        if len(cmds) % 5 == 0:
+            snaps.append(_snapshot_row(ap.snapshot()))
+        texts.extend(f"{t.time_us} {int(t.severity)} {t.text}" for t in ap.drain_texts())
+    width = max(len(r) for r in snaps)
+    return {
+        "cmd": np.array(cmds, dtype=float),
+        "state": np.array(states, dtype=float),
+        "wrench": np.array(wrenches, dtype=float),
+        "lambda": np.array(lams, dtype=float),
+        "snapshot": np.array([r + (np.nan,) * (width - len(r)) for r in snaps], dtype=float),
+        "texts": np.array(texts, dtype=str),
+        "sim_x": np.array(pair.sim.state_array, dtype=float),
+    }
+
+
+def trace_all(vehicle: str) -> dict[str, np.ndarray]:
+    """Every flight of ``_TRACE_FLIGHTS``, keys ``flight/record``."""
+    out: dict[str, np.ndarray] = {}
+    for name, cfg, alt, end, actions in _TRACE_FLIGHTS:
+        for k, v in trace_flight(vehicle, cfg, alt, end, actions).items():
+            out[f"{name}/{k}"] = v
+    return out
+
+
+def compare_traces(new: dict[str, np.ndarray], base: dict[str, np.ndarray]) -> bool:
+    """Print the largest difference per record; True when every record is identical."""
+    same = True
+    for k in sorted(set(new) | set(base)):
+        if k not in new or k not in base:
+            print(f"  {k:<34} only in {'the stored run' if k in base else 'this run'}")
+            same = False
+            continue
+        a, b = new[k], base[k]
+        if a.shape != b.shape:
+            print(f"  {k:<34} shapes differ: {a.shape} vs {b.shape}")
+            same = False
+            continue
+        if a.dtype.kind in "US":
+            eq = bool(np.array_equal(a, b))
+            print(f"  {k:<34} {'identical' if eq else 'differs'} ({len(a)} texts)")
+        else:
+            eq = bool(np.array_equal(a, b, equal_nan=True))
+            d = float(np.nanmax(np.abs(a - b))) if a.size else 0.0
+            print(f"  {k:<34} largest difference {d:.3g} ({'identical' if eq else 'differs'})")
+        same = same and eq
+    return same
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="eth")
     ap.add_argument("--quick", action="store_true", help="short runs (5 s UDP at speed 0, 15 s drift)")
+    ap.add_argument("--trace-out", type=Path, default=None, help="store the determinism flights here (.npz)")
+    ap.add_argument("--trace-in", type=Path, default=None, help="compare the determinism flights with these (.npz)")
+    ap.add_argument("--trace-only", action="store_true", help="only the determinism flights")
+    ap.add_argument("--inprocess-only", action="store_true", help="skip the real processes over UDP")
     args = ap.parse_args(argv)
+    if args.trace_out is not None or args.trace_in is not None or args.trace_only:
+        print("== determinism flights (in-process, seed 3: " + ", ".join(f[0] for f in _TRACE_FLIGHTS) + ") ==")
+        tr = trace_all(args.vehicle)
+        if args.trace_out is not None:
+            np.savez(args.trace_out, **tr)  # type: ignore[arg-type]
+            print(f"  stored in {args.trace_out}")
+        if args.trace_in is not None:
+            with np.load(args.trace_in) as f:
+                base = {k: f[k] for k in f.files}
+            print("  identical to the stored flights" if compare_traces(tr, base) else "  NOT identical")
+        if args.trace_only:
+            return 0
     udp_s = 5.0 if args.quick else 20.0
     drift_s = 15.0 if args.quick else 60.0
 
@@ -401,6 +566,8 @@ def main(argv: list[str] | None = None) -> int:
         if share >= 0.005:
             print(f"  {name:<62} {share * 100:5.1f} %")
 
+    if args.inprocess_only:
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         print(f"\n== real processes over UDP, --speed 0, hovering, {udp_s:g} s wall ==")
         r = udp_speed0(Path(tmp), args.vehicle, udp_s)
