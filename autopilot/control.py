@@ -19,12 +19,15 @@ import math
 from dataclasses import dataclass
 
 import numba
+import numpy as np
+import numpy.typing as npt
 
 from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
+Array = npt.NDArray[np.float64]
 
 
 def _clamp(v: float, lo: float, hi: float) -> float:
@@ -147,28 +150,84 @@ def attitude_error(q: Quat, q_sp: Quat, yaw_weight: float) -> Vec3:
     return (s * qe[1], s * qe[2], s * qe[3])
 
 
-class PI:
-    """Report eq. 3.1 without D: u = P e + integral(I e) with a clamped integrator.
+# one PI loop in a controller's workspace: p, i, integrator limit, output limit, integrator
+_PI_P, _PI_I, _PI_ILIM, _PI_OLIM, _PI_INTEG, _PI_SIZE = 0, 1, 2, 3, 4, 5
 
-    The integrator stops growing while the output is saturated in the direction of the error
-    (conditional integration anti-windup).
-    """
 
-    __slots__ = ("p", "i", "int_lim", "out_lim", "integ")
+@numba.njit(cache=True)
+def _pi_step(w: Array, o: int, err: float, dt: float, ff: float) -> float:
+    """Report eq. 3.1 without D for the loop at offset ``o`` of ``w`` (layout ``_PI_*``):
+    u = P e + integral(I e) + ff, clamped to the output limit; the integrator is clamped and
+    stops growing while the output is saturated in the direction of the error (conditional
+    integration anti-windup)."""
+    u = w[o + _PI_P] * err + w[o + _PI_INTEG] + ff
+    olim = w[o + _PI_OLIM]
+    sat = u > olim or u < -olim
+    if w[o + _PI_I] > 0.0 and not (sat and u * err > 0):
+        ilim = w[o + _PI_ILIM]
+        w[o + _PI_INTEG] = _clamp_nb(w[o + _PI_INTEG] + w[o + _PI_I] * err * dt, -ilim, ilim)
+    return _clamp_nb(u, -olim, olim)
 
-    def __init__(self, p: float, i: float, int_lim: float, out_lim: float) -> None:
-        self.p, self.i, self.int_lim, self.out_lim = p, i, int_lim, out_lim
-        self.integ = 0.0
 
-    def update(self, err: float, dt: float, ff: float = 0.0) -> float:
-        u = self.p * err + self.integ + ff
-        sat = u > self.out_lim or u < -self.out_lim
-        if self.i > 0.0 and not (sat and u * err > 0):
-            self.integ = _clamp(self.integ + self.i * err * dt, -self.int_lim, self.int_lim)
-        return _clamp(u, -self.out_lim, self.out_lim)
+# AttitudeController workspace: yaw weight, MC_YAW_P, yaw rate limit, then the roll and pitch loops
+_A_YW, _A_YAW_P, _A_YAWRATE_MAX, _A_ROLL, _A_PITCH, _A_SIZE = 0, 1, 2, 3, 3 + _PI_SIZE, 3 + 2 * _PI_SIZE
+# RateController workspace: inertia (3), the p, q, r loops, then the acceleration limits xy and z
+_R_I, _R_LOOP0, _R_ACC_XY, _R_ACC_Z = 0, 3, 3 + 3 * _PI_SIZE, 4 + 3 * _PI_SIZE
+_R_SIZE = 5 + 3 * _PI_SIZE
 
-    def reset(self) -> None:
-        self.integ = 0.0
+
+@numba.njit(cache=True)
+def _attitude_rates(w: Array, q: Quat, q_sp: Quat, dt: float, yawrate_ff: float) -> Vec3:
+    """Body-rate set point [rad/s] of the attitude loops (:meth:`AttitudeController.update`)."""
+    yw = w[_A_YW]
+    ex, ey, ez = attitude_error(q, q_sp, yw)
+    p_sp = _pi_step(w, _A_ROLL, ex, dt, 0.0)
+    q_sp_rate = _pi_step(w, _A_PITCH, ey, dt, 0.0)
+    # heading loop: the yaw-weighted error is re-scaled so MC_YAW_P acts on the yaw angle
+    lim = w[_A_YAWRATE_MAX]
+    r_sp = _clamp_nb(w[_A_YAW_P] * ez / max(yw, 1e-3) + yawrate_ff, -lim, lim)
+    return (p_sp, q_sp_rate, r_sp)
+
+
+@numba.njit(cache=True)
+def _rate_torques(w: Array, rate_sp: Vec3, rate: Vec3, dt: float, axis: int, alpha: float) -> tuple[Vec3, Vec3]:
+    """(angular acceleration command [rad/s^2], torque [N m]) of the rate loops
+    (:meth:`RateController.update`); ``axis`` >= 0 replaces that axis's output by ``alpha``."""
+    ax = _pi_step(w, _R_LOOP0, rate_sp[0] - rate[0], dt, 0.0)
+    ay = _pi_step(w, _R_LOOP0 + _PI_SIZE, rate_sp[1] - rate[1], dt, 0.0)
+    az = _pi_step(w, _R_LOOP0 + 2 * _PI_SIZE, rate_sp[2] - rate[2], dt, 0.0)
+    if axis >= 0:
+        lim = w[_R_ACC_Z] if axis == 2 else w[_R_ACC_XY]
+        alpha = _clamp_nb(alpha, -lim, lim)
+        w[_R_LOOP0 + axis * _PI_SIZE + _PI_INTEG] = 0.0
+        if axis == 0:
+            ax = alpha
+        elif axis == 1:
+            ay = alpha
+        else:
+            az = alpha
+    ixx, iyy, izz = w[_R_I], w[_R_I + 1], w[_R_I + 2]
+    p, q, r = rate
+    # torque = I alpha + w x (I w): the gyroscopic term is compensated, not fought by the PI
+    tx = ixx * ax + (izz - iyy) * q * r
+    ty = iyy * ay + (ixx - izz) * p * r
+    tz = izz * az + (iyy - ixx) * p * q
+    return (ax, ay, az), (tx, ty, tz)
+
+
+@numba.njit(cache=True)
+def _cascade_step(
+    att_w: Array, rate_w: Array, q: Quat, q_sp: Quat, yawrate_ff: float, omega: Vec3, dt: float
+) -> tuple[Vec3, Vec3]:
+    """The attitude and the rate loops in one call (:func:`nominal_wrench` without an
+    override): (rate set point [rad/s], torque [N m])."""
+    rate_sp = _attitude_rates(att_w, q, q_sp, dt, yawrate_ff)
+    _, torque = _rate_torques(rate_w, rate_sp, omega, dt, -1, 0.0)
+    return rate_sp, torque
+
+
+def _set_pi(w: Array, o: int, p: float, i: float, int_lim: float, out_lim: float) -> None:
+    w[o + _PI_P], w[o + _PI_I], w[o + _PI_ILIM], w[o + _PI_OLIM] = p, i, int_lim, out_lim
 
 
 @dataclass(frozen=True)
@@ -187,27 +246,40 @@ class RateGains:
 
 
 class RateController:
-    """p, q, r PI loops -> body torques [N m] through the model inertia."""
+    """p, q, r PI loops -> body torques [N m] through the model inertia (state and gains in one
+    flat workspace, layout ``_R_*``)."""
 
     def __init__(self, gains: RateGains, model: VehicleParams) -> None:
         self.model = model
-        self.loops = (PI(0, 0, 0, 1), PI(0, 0, 0, 1), PI(0, 0, 0, 1))
+        self._w = np.zeros(_R_SIZE)
+        self._w[_R_I : _R_I + 3] = model.inertia_kg_m2
         self.set_gains(gains)
 
     def set_gains(self, g: RateGains) -> None:
         self.gains = g
-        for loop, p, i, lim in zip(
-            self.loops,
-            (g.roll_p, g.pitch_p, g.yaw_p),
-            (g.roll_i, g.pitch_i, g.yaw_i),
-            (g.acc_xy_max_rad_s2, g.acc_xy_max_rad_s2, g.acc_z_max_rad_s2),
-            strict=True,
+        w = self._w
+        for k, (p, i, lim) in enumerate(
+            zip(
+                (g.roll_p, g.pitch_p, g.yaw_p),
+                (g.roll_i, g.pitch_i, g.yaw_i),
+                (g.acc_xy_max_rad_s2, g.acc_xy_max_rad_s2, g.acc_z_max_rad_s2),
+                strict=True,
+            )
         ):
-            loop.p, loop.i, loop.out_lim, loop.int_lim = p, i, lim, g.int_lim_frac * lim
+            _set_pi(w, _R_LOOP0 + k * _PI_SIZE, p, i, g.int_lim_frac * lim, lim)
+        w[_R_ACC_XY] = g.acc_xy_max_rad_s2
+        w[_R_ACC_Z] = g.acc_z_max_rad_s2
 
     def reset(self) -> None:
-        for loop in self.loops:
-            loop.reset()
+        for k in range(3):
+            self._w[_R_LOOP0 + k * _PI_SIZE + _PI_INTEG] = 0.0
+
+    @property
+    def integrators(self) -> Vec3:
+        """The p, q, r loops' integrators [rad/s^2]."""
+        w = self._w
+        o = _R_LOOP0 + _PI_INTEG
+        return (float(w[o]), float(w[o + _PI_SIZE]), float(w[o + 2 * _PI_SIZE]))
 
     def update(
         self, rate_sp: Vec3, rate: Vec3, dt: float, override: tuple[int, float] | None = None
@@ -216,28 +288,13 @@ class RateController:
 
         ``override`` = (axis, alpha) replaces one axis's PI output (the autotuner's relay
         experiment flies that axis on a plain proportional loop); its integrator is held."""
-        ax = self.loops[0].update(rate_sp[0] - rate[0], dt)
-        ay = self.loops[1].update(rate_sp[1] - rate[1], dt)
-        az = self.loops[2].update(rate_sp[2] - rate[2], dt)
-        if override is not None:
-            axis, alpha = override
-            g = self.gains
-            lim = g.acc_z_max_rad_s2 if axis == 2 else g.acc_xy_max_rad_s2
-            alpha = _clamp(alpha, -lim, lim)
-            self.loops[axis].integ = 0.0
-            if axis == 0:
-                ax = alpha
-            elif axis == 1:
-                ay = alpha
-            else:
-                az = alpha
-        ixx, iyy, izz = self.model.inertia_kg_m2
-        p, q, r = rate
-        # torque = I alpha + w x (I w): the gyroscopic term is compensated, not fought by the PI
-        tx = ixx * ax + (izz - iyy) * q * r
-        ty = iyy * ay + (ixx - izz) * p * r
-        tz = izz * az + (iyy - ixx) * p * q
-        return (ax, ay, az), (tx, ty, tz)
+        axis, alpha = (-1, 0.0) if override is None else (int(override[0]), float(override[1]))
+        return _rate_torques(self._w, _floats3(rate_sp), _floats3(rate), float(dt), axis, alpha)
+
+
+def _floats3(v: Vec3) -> Vec3:
+    """As floats (a tuple with an int would compile another kernel variant)."""
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 @dataclass(frozen=True)
@@ -254,33 +311,40 @@ class AttitudeGains:
 
 
 class AttitudeController:
-    """Attitude error -> body-rate setpoints (PI on roll/pitch, P heading loop)."""
+    """Attitude error -> body-rate setpoints (PI on roll/pitch, P heading loop; state and gains
+    in one flat workspace, layout ``_A_*``)."""
 
     def __init__(self, gains: AttitudeGains) -> None:
-        self.roll = PI(0, 0, 0, 1)
-        self.pitch = PI(0, 0, 0, 1)
+        self._w = np.zeros(_A_SIZE)
         self.set_gains(gains)
 
     def set_gains(self, g: AttitudeGains) -> None:
         self.gains = g
-        self.roll.p, self.roll.i, self.roll.out_lim = g.roll_p, g.roll_i, g.rollrate_max_rad_s
-        self.roll.int_lim = 0.02 * g.rollrate_max_rad_s
-        self.pitch.p, self.pitch.i, self.pitch.out_lim = g.pitch_p, g.pitch_i, g.pitchrate_max_rad_s
-        self.pitch.int_lim = 0.02 * g.pitchrate_max_rad_s
+        w = self._w
+        _set_pi(w, _A_ROLL, g.roll_p, g.roll_i, 0.02 * g.rollrate_max_rad_s, g.rollrate_max_rad_s)
+        _set_pi(w, _A_PITCH, g.pitch_p, g.pitch_i, 0.02 * g.pitchrate_max_rad_s, g.pitchrate_max_rad_s)
+        w[_A_YW], w[_A_YAW_P], w[_A_YAWRATE_MAX] = g.yaw_weight, g.yaw_p, g.yawrate_max_rad_s
 
     def reset(self) -> None:
-        self.roll.reset()
-        self.pitch.reset()
+        self._w[_A_ROLL + _PI_INTEG] = 0.0
+        self._w[_A_PITCH + _PI_INTEG] = 0.0
+
+    @property
+    def integrators(self) -> tuple[float, float]:
+        """The roll and pitch loops' integrators [rad/s]."""
+        return (float(self._w[_A_ROLL + _PI_INTEG]), float(self._w[_A_PITCH + _PI_INTEG]))
+
+    def hold_integrator(self, axis: int) -> None:
+        """Zero the roll (0) or pitch (1) loop's integrator (that loop is not flying)."""
+        if axis in (0, 1):
+            self._w[(_A_ROLL, _A_PITCH)[axis] + _PI_INTEG] = 0.0
 
     def update(self, q: Quat, q_sp: Quat, dt: float, yawrate_ff: float = 0.0) -> Vec3:
-        g = self.gains
-        yw = g.yaw_weight
-        ex, ey, ez = attitude_error(q, q_sp, yw)
-        p_sp = self.roll.update(ex, dt)
-        q_sp_rate = self.pitch.update(ey, dt)
-        # heading loop: the yaw-weighted error is re-scaled so MC_YAW_P acts on the yaw angle
-        r_sp = _clamp(g.yaw_p * ez / max(yw, 1e-3) + yawrate_ff, -g.yawrate_max_rad_s, g.yawrate_max_rad_s)
-        return (p_sp, q_sp_rate, r_sp)
+        return _attitude_rates(self._w, _quat(q), _quat(q_sp), float(dt), float(yawrate_ff))
+
+
+def _quat(q: Quat) -> Quat:
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
 @dataclass(frozen=True)
@@ -456,21 +520,23 @@ def nominal_wrench(
     override: LoopOverride | None = None,
 ) -> tuple[WrenchSetpoint, Vec3]:
     """Attitude setpoint -> (wrench for the allocator, rate setpoint)."""
+    if override is None:  # the usual frame: both loops in one kernel call
+        rate_sp, torque = _cascade_step(
+            att._w, rate._w, _quat(state.quat_wxyz), _quat(att_sp.quat_wxyz), float(att_sp.yawrate_ff_rad_s),
+            _floats3(state.omega_frd_rad_s), float(dt),
+        )  # fmt: skip
+        return WrenchSetpoint(att_sp.thrust_n, torque), rate_sp
     rate_sp = att.update(state.quat_wxyz, att_sp.quat_wxyz, dt, att_sp.yawrate_ff_rad_s)
     rate_override = None
-    if override is not None:
-        a = override.axis
-        if override.level == "angle":
-            # that axis's angle PI is not flying: hold its integrator so the hand-back is bumpless
-            if a == 0:
-                att.roll.integ = 0.0
-            elif a == 1:
-                att.pitch.integ = 0.0
-            ang = euler_of(state.quat_wxyz)[a]
-            sp = list(rate_sp)
-            sp[a] = override.k_t * (override.reference - ang)
-            rate_sp = (sp[0], sp[1], sp[2])
-        else:
-            rate_override = (a, override.k_t * (override.reference - state.omega_frd_rad_s[a]))
+    a = override.axis
+    if override.level == "angle":
+        # that axis's angle PI is not flying: hold its integrator so the hand-back is bumpless
+        att.hold_integrator(a)
+        ang = euler_of(state.quat_wxyz)[a]
+        sp = list(rate_sp)
+        sp[a] = override.k_t * (override.reference - ang)
+        rate_sp = (sp[0], sp[1], sp[2])
+    else:
+        rate_override = (a, override.k_t * (override.reference - state.omega_frd_rad_s[a]))
     _, torque = rate.update(rate_sp, state.omega_frd_rad_s, dt, rate_override)
     return WrenchSetpoint(att_sp.thrust_n, torque), rate_sp
