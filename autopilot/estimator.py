@@ -383,9 +383,7 @@ class PositionEstimator:
         self.use_gps_height = use_gps_height
         # one flat workspace (layout ``_W*``); X, the covariances, F and Q are views of it
         self._w = np.zeros(_W_SIZE)
-        self.X = self._w[_WX:_WPXY].reshape(3, 3)
-        self.P_xy = self._w[_WPXY:_WPZ].reshape(3, 3)
-        self.P_z = self._w[_WPZ:_WF].reshape(3, 3)
+        self._make_views()
         self.P_xy[...] = np.diag([1.0, 1.0, 0.1])
         self.P_z[...] = np.diag([1.0, 1.0, 0.1])
         self.initialised = False
@@ -394,11 +392,27 @@ class PositionEstimator:
         self._baro_offset_init = False
         self._baro_offset_k = 0.004 / BARO_OFFSET_TAU_S
         self._dt = -1.0
-        self._F = self._w[_WF:_WQ].reshape(3, 3)
         self._F[...] = np.eye(3)
-        self._Q = self._w[_WQ:_WA].reshape(3, 3)
-        self._a = self._w[_WA:_WKIN]  # scratch: the prediction's input acceleration
-        self._kin = self._w[_WKIN:_W_SIZE]  # scratch: the prediction's bias-corrected acceleration
+
+    _VIEWS = ("X", "P_xy", "P_z", "_F", "_Q", "_a", "_kin")
+
+    def _make_views(self) -> None:
+        w = self._w
+        self.X = w[_WX:_WPXY].reshape(3, 3)
+        self.P_xy = w[_WPXY:_WPZ].reshape(3, 3)
+        self.P_z = w[_WPZ:_WF].reshape(3, 3)
+        self._F = w[_WF:_WQ].reshape(3, 3)
+        self._Q = w[_WQ:_WA].reshape(3, 3)
+        self._a = w[_WA:_WKIN]  # scratch: the prediction's input acceleration
+        self._kin = w[_WKIN:_W_SIZE]  # scratch: the prediction's bias-corrected acceleration
+
+    def __getstate__(self) -> dict[str, object]:
+        # the views are rebuilt on the copied workspace (a copied view would no longer share it)
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._make_views()
 
     def reset(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3) -> None:
         self.X[0, :] = pos_ned_m

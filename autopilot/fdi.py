@@ -637,6 +637,66 @@ def _fdi_kernel(
     return -1
 
 
+def _wf_size(n: int, n_pairs: int) -> int:
+    """Length of the detector's float workspace (layout in :func:`_wf_views`)."""
+    return (4 + _S_ROWS + 4) * n + _P_SIZE + 5 * n_pairs
+
+
+@numba.njit(cache=True)
+def _wf_views(wf: Array, n: int, n_pairs: int) -> tuple[Array, Array, Array, Array, Array, Array, Array, Array]:
+    """Views of the float workspace: the motor model's speeds (n), the commands (n), the
+    statistics S (_S_ROWS x n), the effectiveness matrix E (4 x n), the spin directions (n),
+    the parameters (_P_SIZE), the declared flags (n) and the pairs' sums SP (5 x n_pairs)."""
+    o = 0
+    w = wf[o : o + n]
+    o += n
+    cmd = wf[o : o + n]
+    o += n
+    S = wf[o : o + _S_ROWS * n].reshape(_S_ROWS, n)
+    o += _S_ROWS * n
+    E = wf[o : o + 4 * n].reshape(4, n)
+    o += 4 * n
+    spins = wf[o : o + n]
+    o += n
+    prm = wf[o : o + _P_SIZE]
+    o += _P_SIZE
+    failed = wf[o : o + n]
+    o += n
+    SP = wf[o : o + 5 * n_pairs].reshape(5, n_pairs)
+    return w, cmd, S, E, spins, prm, failed, SP
+
+
+@numba.njit(cache=True)
+def _fdi_frame(
+    wf: Array,
+    wi: npt.NDArray[np.int64],
+    n: int,
+    n_pairs: int,
+    dt: float,
+    gx: float,
+    gy: float,
+    gz: float,
+    px: float,
+    py: float,
+    pz: float,
+    az: float,
+    estimate: bool,
+    lam_thr: float,
+    min_ev2: float,
+    min_frac: float,
+    iso_ratio: float,
+) -> int:
+    """:func:`_fdi_kernel` on the detector's workspaces: ``wf`` (floats, :func:`_wf_views`) and
+    ``wi`` (the pairs' rotor indices (n_pairs x 2), then each rotor's declared partner (n))."""
+    w, cmd, S, E, spins, prm, failed, SP = _wf_views(wf, n, n_pairs)
+    pairs = wi[: 2 * n_pairs].reshape(n_pairs, 2)
+    partner = wi[2 * n_pairs : 2 * n_pairs + n]
+    return _fdi_kernel(
+        w, cmd, S, E, spins, prm, failed, pairs, SP, partner, dt, gx, gy, gz, px, py, pz, az, estimate, lam_thr,
+        min_ev2, min_frac, iso_ratio,
+    )  # fmt: skip
+
+
 def _opposite_pairs(model: VehicleParams) -> npt.NDArray[np.int64]:
     """Index pairs (i, j), i < j, of rotors whose hub positions are opposite (r_j = -r_i)."""
     pos = np.array([r.position_frd_m for r in model.rotors], dtype=float)
@@ -659,8 +719,8 @@ class RotorFaultDetector:
         self._cfg = config
         n = model.n_rotors
         self._n = n
-        self._E = np.ascontiguousarray(effectiveness_matrix(model), dtype=np.float64)
-        self._spins = np.array([float(r.spin) for r in model.rotors])
+        E = np.ascontiguousarray(effectiveness_matrix(model), dtype=np.float64)
+        spins = np.array([float(r.spin) for r in model.rotors])
         self._w_min = model.rotor_speed_min_rad_s
         self._w_max = model.rotor_speed_max_rad_s
         prm = np.zeros(_P_SIZE)
@@ -679,23 +739,47 @@ class RotorFaultDetector:
         prm[_P_THR_GATE] = config.min_thrust_frac * model.weight_n
         prm[_P_SUPPORT] = config.support_margin_frac * model.weight_n
         prm[_P_GYR_LIM] = 0.98 * config.gyro_range_rad_s
-        prm[_P_U_HOVER] = model.weight_n / float(np.sum(self._E[0]))
+        prm[_P_U_HOVER] = model.weight_n / float(np.sum(E[0]))
         prm[_P_MIN_LOSS] = config.min_loss_frac
-        self._prm = prm
-        self._S = np.zeros((_S_ROWS, n))
-        self._w_model = np.zeros(n)
-        self._cmd = np.zeros(n)
-        self._failed_arr = np.zeros(n)
-        self._pairs = _opposite_pairs(model) if config.pair_detection >= 0.5 else np.zeros((0, 2), dtype=np.int64)
-        self._SP = np.zeros((5, self._pairs.shape[0]))
-        self._partner = np.full(n, -1, dtype=np.int64)
+        pairs = _opposite_pairs(model) if config.pair_detection >= 0.5 else np.zeros((0, 2), dtype=np.int64)
+        n_pairs = pairs.shape[0]
+        self._n_pairs = n_pairs
+        # the kernel's state in two flat workspaces (two arguments instead of ten; layout in
+        # _fdi_frame): floats, and the int64 index arrays; the attributes below are views of them
+        self._wf = np.zeros(_wf_size(n, n_pairs))
+        self._wi = np.zeros(2 * n_pairs + n, dtype=np.int64)
+        self._make_views()
+        self._E[...] = effectiveness_matrix(model)
+        self._spins[...] = spins
+        self._prm[...] = prm
+        self._pairs[...] = pairs
+        self._partner[...] = -1
         self._hyst_us = round(config.hysteresis_s * 1e6)
         self._yaw_hyst_us = round(config.yaw_hysteresis_s * 1e6)
         self._warmup_us = round(config.warmup_s * 1e6)
         self._min_ev2 = config.min_evidence**2
+        # |yaw rate| above this can raise the yaw-rate alarm (inf: the backup is off)
+        self._yaw_thr = config.yaw_rate_threshold_rad_s if config.yaw_rate_threshold_rad_s > 0.0 else math.inf
         self._no_settled = (False,) * n
         self._no_times: tuple[int | None, ...] = (None,) * n
         self.reset()
+
+    _VIEWS = ("_w_model", "_cmd", "_S", "_E", "_spins", "_prm", "_failed_arr", "_SP", "_pairs", "_partner")
+
+    def _make_views(self) -> None:
+        n, n_pairs = self._n, self._n_pairs
+        views = _wf_views(self._wf, n, n_pairs)
+        self._w_model, self._cmd, self._S, self._E, self._spins, self._prm, self._failed_arr, self._SP = views
+        self._pairs = self._wi[: 2 * n_pairs].reshape(n_pairs, 2)
+        self._partner = self._wi[2 * n_pairs :]
+
+    def __getstate__(self) -> dict[str, object]:
+        # the views are rebuilt on the copied workspaces (a copied view would no longer share them)
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._make_views()
 
     def reset(self) -> None:
         """Forget everything: healthy estimates, no detections, motor model at rest."""
@@ -760,11 +844,9 @@ class RotorFaultDetector:
                 pg = (0.0, 0.0, 0.0)
             n_failed = len(self._detected_time) - self._detected_time.count(None)
             thr = cfg.fail_threshold if n_failed == 0 else cfg.second_fail_threshold
-            code = _fdi_kernel(
-                self._w_model, self._cmd, self._S, self._E, self._spins, self._prm, self._failed_arr,
-                self._pairs, self._SP, self._partner,
-                dt_us * 1e-6, gx, gy, gz, pg[0], pg[1], pg[2], az, estimate,
-                thr, self._min_ev2, cfg.min_fit_frac, cfg.isolation_ratio,
+            code = _fdi_frame(
+                self._wf, self._wi, self._n, self._n_pairs, dt_us * 1e-6, gx, gy, gz, pg[0], pg[1], pg[2], az,
+                estimate, thr, self._min_ev2, cfg.min_fit_frac, cfg.isolation_ratio,
             )  # fmt: skip
             if code >= -1:
                 active = True
@@ -774,7 +856,11 @@ class RotorFaultDetector:
                     q = cfg.quiet_rate_rad_s
                     if code >= 0 and abs(gx) < q and abs(gy) < q and abs(gz) < q:
                         code = -1  # held: the body does not turn (see quiet_rate_rad_s)
-                    newly, yaw_alarm = self._debounce(time_us, code, gz, n_failed)
+                    if code < 0 and not abs(gz) > self._yaw_thr:  # the usual step: nothing to debounce
+                        self._cand = -1
+                        self._yaw_since = None
+                    else:
+                        newly, yaw_alarm = self._debounce(time_us, code, gz, n_failed)
                 else:
                     self._cand = -1
             else:
