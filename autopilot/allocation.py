@@ -148,15 +148,9 @@ class Allocator:
         ``effectiveness``: estimated lambda_i per rotor (eq. 4.1, 1 = healthy), None = all 1.
         ``keep_yaw=False`` gives up yaw control (the yaw torque closest to zero is used).
         """
-        st = self._get_setup(effectiveness)
         tq = wrench.torque_n_m
-        out = self._out
-        _allocate_kernel(
-            st.p3, st.c, st.active_idx, st.e_eff, float(wrench.thrust_n), float(tq[0]), float(tq[1]), float(tq[2]),
-            self._u_min, self._u_max, self._w_max, keep_yaw, st.yaw_ctrl, out,
-        )  # fmt: skip
+        v = self._run(float(wrench.thrust_n), float(tq[0]), float(tq[1]), float(tq[2]), effectiveness, keep_yaw)
         n = self._n
-        v = out.tolist()
         return AllocationResult(
             speed_cmd_rad_s=tuple(v[:n]),
             controls_norm=tuple(v[n : 2 * n]),
@@ -164,6 +158,29 @@ class Allocator:
             saturated=v[2 * n + 4] > 0.5,
             yaw_sacrificed=v[2 * n + 5] > 0.5,
         )
+
+    def allocate_commands(
+        self, wrench: WrenchSetpoint, effectiveness: Sequence[float] | None = None
+    ) -> tuple[tuple[float, ...], tuple[float, ...], bool]:
+        """:meth:`allocate` (yaw kept when feasible) without building the record: (rotor speed
+        commands [rad/s], the same over w_max, yaw sacrificed), for the autopilot's frame."""
+        tq = wrench.torque_n_m
+        v = self._run(float(wrench.thrust_n), float(tq[0]), float(tq[1]), float(tq[2]), effectiveness, True)
+        n = self._n
+        return tuple(v[:n]), tuple(v[n : 2 * n]), v[2 * n + 5] > 0.5
+
+    def _run(
+        self, t: float, tx: float, ty: float, tz: float, effectiveness: Sequence[float] | None, keep_yaw: bool
+    ) -> list[float]:
+        """The kernel's output (see :func:`_allocate_kernel`) as a list."""
+        st = self._get_setup(effectiveness)
+        out = self._out
+        _allocate_kernel(
+            st.p3, st.c, st.active_idx, st.e_eff, t, tx, ty, tz, self._u_min, self._u_max, self._w_max, keep_yaw,
+            st.yaw_ctrl, out,
+        )  # fmt: skip
+        v: list[float] = out.tolist()
+        return v
 
 
 @numba.njit(cache=True)

@@ -891,12 +891,10 @@ class Autopilot:
             override = self._autotune_step(state) if self.tuner is not None else None
             self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
         eff = self.effectiveness if self.controller == "ftc_partial" else None
-        res = self.allocator.allocate(self.wrench, eff)
-        if res.yaw_sacrificed and self.controller == "ftc_partial" and "yaw_given_up" not in self.extra:
+        self.speed_cmd, self.controls, yaw_sacrificed = self.allocator.allocate_commands(self.wrench, eff)
+        if yaw_sacrificed and self.controller == "ftc_partial" and "yaw_given_up" not in self.extra:
             self.extra["yaw_given_up"] = 1.0
             self.say(Severity.WARNING, "FTC: yaw authority insufficient, yaw sacrificed")
-        self.speed_cmd = res.speed_cmd_rad_s
-        self.controls = res.controls_norm
         self._detect(imu)
         return ActuatorCommand(t, self.controls, True)
 
@@ -936,7 +934,9 @@ class Autopilot:
             gyro = (math.nan, math.nan, math.nan)
         fs = self.detector.update(imu.time_us, gyro, imu.accel_frd_m_s2, self.speed_cmd, in_air)
         self.fault_status = fs
-        self.extra.update(zip(self._lam_keys, fs.effectiveness_est, strict=True))
+        extra = self.extra
+        for key, lam in zip(self._lam_keys, fs.effectiveness_est, strict=True):
+            extra[key] = lam
         if any(fs.failed):
             self.effectiveness = tuple(
                 max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(fs.effectiveness_est, fs.failed, strict=True)

@@ -119,7 +119,7 @@ _TIMED = (
     ("  position control", "ap.pos_ctrl", "update"),
     ("  attitude + rate control", "ap.att_ctrl", "update"),
     ("  attitude + rate control", "ap.rate_ctrl", "update"),
-    ("  allocation", "ap.allocator", "allocate"),
+    ("  allocation", "ap.allocator", "allocate_commands"),
     ("  rotor fault detection", "ap.detector", "update"),
     ("  attitude failure check", "ap.attitude_fd", "update"),
 )
