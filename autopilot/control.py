@@ -461,6 +461,8 @@ class PositionController:
         self.int_xy = [0.0, 0.0]
         self.int_z = 0.0
         self.vel_sp: Vec3 = (0.0, 0.0, 0.0)
+        self._sp_last: PositionSetpoint | None = None
+        self._sp_f: tuple[Vec3, Vec3, Vec3, float] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
         self.set_gains(gains)
 
     def set_gains(self, g: PositionGains) -> None:
@@ -482,20 +484,72 @@ class PositionController:
             sp.vel_ff_ned_m_s,
         )  # fmt: skip
 
+    def _sp_floats(self, sp: PositionSetpoint) -> tuple[Vec3, Vec3, Vec3, float]:
+        """The set point's numbers as floats for the kernels (a set point given in integers
+        would compile another variant), kept while the same set point record comes again."""
+        if sp is not self._sp_last:
+            sx, sy, sz = sp.pos_ned_m
+            fx, fy, fz = sp.vel_ff_ned_m_s
+            ax, ay, az = sp.acc_ff_ned_m_s2
+            self._sp_f = (
+                (float(sx), float(sy), float(sz)), (float(fx), float(fy), float(fz)),
+                (float(ax), float(ay), float(az)), float(sp.yaw_rad),
+            )  # fmt: skip
+            self._sp_last = sp
+        return self._sp_f
+
     def update(self, state: FlightState, sp: PositionSetpoint, dt: float) -> AttitudeSetpoint:
         """Acceleration demand -> (attitude setpoint, thrust [N]) for the current heading goal."""
         ix = self.int_xy
-        sx, sy, sz = sp.pos_ned_m
-        fx, fy, fz = sp.vel_ff_ned_m_s
-        ax, ay, az = sp.acc_ff_ned_m_s2
-        # floats for the kernel (a set point given in integers would compile another variant)
+        sp_pos, sp_vel, sp_acc, yaw = self._sp_floats(sp)
         q_sp, thrust, self.vel_sp, integ = _position_step(
-            self._g, state.pos_ned_m, state.vel_ned_m_s, state.quat_wxyz, (float(sx), float(sy), float(sz)),
-            (float(fx), float(fy), float(fz)), (float(ax), float(ay), float(az)), float(sp.yaw_rad),
+            self._g, state.pos_ned_m, state.vel_ned_m_s, state.quat_wxyz, sp_pos, sp_vel, sp_acc, yaw,
             (ix[0], ix[1], self.int_z), dt, self.model.mass_kg,
         )  # fmt: skip
         ix[0], ix[1], self.int_z = integ
         return AttitudeSetpoint(q_sp, thrust)
+
+    def update_cascade(
+        self, state: FlightState, sp: PositionSetpoint, dt: float, att: AttitudeController, rate: RateController
+    ) -> tuple[Quat, float, WrenchSetpoint, Vec3]:
+        """:meth:`update`, then :func:`nominal_wrench` on its set point (no override), in one
+        kernel call: (attitude set point, thrust [N], wrench, rate set point [rad/s])."""
+        ix = self.int_xy
+        sp_pos, sp_vel, sp_acc, yaw = self._sp_floats(sp)
+        q_sp, thrust, self.vel_sp, integ, rate_sp, torque = _nominal_step(
+            self._g, state.pos_ned_m, state.vel_ned_m_s, _quat(state.quat_wxyz), sp_pos, sp_vel, sp_acc, yaw,
+            (ix[0], ix[1], self.int_z), float(dt), self.model.mass_kg, att._w, rate._w,
+            _floats3(state.omega_frd_rad_s),
+        )  # fmt: skip
+        ix[0], ix[1], self.int_z = integ
+        return q_sp, thrust, WrenchSetpoint(thrust, torque), rate_sp
+
+
+@numba.njit(cache=True)
+def _nominal_step(
+    g: tuple[float, float, float, float, float, float, float, float, float, float, float, float],
+    pos: Vec3,
+    vel: Vec3,
+    quat: Quat,
+    sp_pos: Vec3,
+    sp_vel_ff: Vec3,
+    sp_acc_ff: Vec3,
+    sp_yaw: float,
+    integ: Vec3,
+    dt: float,
+    mass: float,
+    att_w: Array,
+    rate_w: Array,
+    omega: Vec3,
+) -> tuple[Quat, float, Vec3, Vec3, Vec3, Vec3]:
+    """The position/velocity cascade (:func:`_position_step`) and the attitude and rate loops
+    on its set point (:func:`_cascade_step`): (attitude set point, thrust [N], velocity set point
+    [m/s], the new velocity integrators, rate set point [rad/s], torque [N m])."""
+    q_sp, thrust, vsp, integ_n = _position_step(
+        g, pos, vel, quat, sp_pos, sp_vel_ff, sp_acc_ff, sp_yaw, integ, dt, mass
+    )
+    rate_sp, torque = _cascade_step(att_w, rate_w, quat, q_sp, 0.0, omega, dt)
+    return q_sp, thrust, vsp, integ_n, rate_sp, torque
 
 
 @dataclass(frozen=True)

@@ -190,7 +190,8 @@ class Autopilot:
         self.controller = "nominal"
         self.wrench = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
         self.rate_sp = (0.0, 0.0, 0.0)
-        self.att_sp: AttitudeSetpoint | None = None
+        self._att_sp: AttitudeSetpoint | None = None
+        self._att_sp_raw: tuple[tuple[float, float, float, float], float] | None = None
         self.last_sp: PositionSetpoint | None = None
         self.emergency = False
         self.failsafe = False
@@ -210,6 +211,18 @@ class Autopilot:
         self._tune_gains_flown: Gains | None = None
         self.tune_abort = False
         self.tune_hold: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def att_sp(self) -> AttitudeSetpoint | None:
+        """The attitude set point of the last frame flown on the nominal cascade (built when read)."""
+        if self._att_sp is None and self._att_sp_raw is not None:
+            self._att_sp = AttitudeSetpoint(*self._att_sp_raw)
+        return self._att_sp
+
+    @att_sp.setter
+    def att_sp(self, value: AttitudeSetpoint | None) -> None:
+        self._att_sp = value
+        self._att_sp_raw = None
 
     # ------------------------------------------------------------------ parameters
     def _make_estimator(self) -> Estimator:
@@ -624,7 +637,7 @@ class Autopilot:
         fdi.gps_timeout(t)
         gps_use = gps_ned
         # with a failed IMU the prediction is the model's: GPS and baro are fused, not judged by it
-        gate = not (fdi.faulty(Sensor.GYRO) or fdi.faulty(Sensor.ACCEL))
+        gate = fdi.fault_mask & 3 == 0  # neither the gyro (bit 0) nor the accelerometer (bit 1) faulty
         if gps_ned is not None and gps is not None and pos.initialised:
             p, v = gps_ned
             raw = (gps.lat_deg, gps.lon_deg, gps.alt_msl_m, *gps.vel_ned_m_s)
@@ -665,7 +678,8 @@ class Autopilot:
         if fdi.events:
             for ev in fdi.drain_events():
                 self._on_sensor_event(ev)
-        self._sensor_failsafe(t)
+        if fdi.fault_mask or self._pos_loss_us is not None:  # (otherwise no failsafe can apply)
+            self._sensor_failsafe(t)
 
     def _propagate_model_rates(self) -> tuple[float, float, float]:
         """Body rates from the torque set point (rigid body, the autopilot's model) while the
@@ -886,9 +900,15 @@ class Autopilot:
             self.att_sp, self.wrench, self.rate_sp = attitude_wrench(
                 att_tgt, state, self.att_ctrl, self.rate_ctrl, thrust_max, dt
             )
+        elif self.tuner is None:  # the usual frame: the position, attitude and rate loops in one call
+            q_sp, thrust, self.wrench, self.rate_sp = self.pos_ctrl.update_cascade(
+                state, sp, dt, self.att_ctrl, self.rate_ctrl
+            )
+            self._att_sp_raw = (q_sp, thrust)
+            self._att_sp = None  # built when read (:attr:`att_sp`)
         else:
             self.att_sp = self.pos_ctrl.update(state, sp, dt)
-            override = self._autotune_step(state) if self.tuner is not None else None
+            override = self._autotune_step(state)
             self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
         eff = self.effectiveness if self.controller == "ftc_partial" else None
         self.speed_cmd, self.controls, yaw_sacrificed = self.allocator.allocate_commands(self.wrench, eff)

@@ -199,7 +199,7 @@ class SensorFaultDetector:
 
     # ---------------------------------------------------------------- state
     def faulty(self, s: Sensor) -> bool:
-        return self.ch[s].fault != SensorFault.OK
+        return self.fault_mask >> s & 1 == 1  # (the mask mirrors the channels' faults)
 
     def usable(self, s: Sensor) -> bool:
         """Not faulty, and this frame's sample passed the stuck/jump checks (a sample that
@@ -262,15 +262,19 @@ class SensorFaultDetector:
             c.prev = v
         return c.equal_n + 1 >= n
 
-    def _vec_channel(self, t: int, s: Sensor, v: Vec3, jump: float) -> None:
-        """Gyro / accel: stuck and jump checks on a fresh sample."""
+    def _vec_channel(self, t: int, s: Sensor, c: _Channel, v: Vec3, jump: float) -> None:
+        """Gyro / accel (channel ``c`` of sensor ``s``): stuck and jump checks on a fresh sample."""
         cfg = self.cfg
-        c = self.ch[s]
         px = c.prev
         jumped = False
         if len(px) == 3:
             jumped = abs(v[0] - px[0]) > jump or abs(v[1] - px[1]) > jump or abs(v[2] - px[2]) > jump
-        if self._stuck(c, v, cfg.imu_stuck_n):
+        if v == px:  # (:meth:`_stuck`, inline: this runs twice a frame)
+            c.equal_n += 1
+        else:
+            c.equal_n = 0
+            c.prev = v
+        if c.equal_n + 1 >= cfg.imu_stuck_n:
             self._declare(t, s, SensorFault.STUCK, f"{c.equal_n + 1} equal samples")
         if c.equal_n >= 1:
             self.suspect_imu = True
@@ -282,7 +286,7 @@ class SensorFaultDetector:
         elif c.count > 0:
             c.count -= 1
         c.ratio = c.count / cfg.jump_count
-        if c.fault != SensorFault.OK:
+        if c.fault:  # (OK is 0)
             if c.equal_n == 0 and c.count == 0:
                 self._good(t, s, "changing, no implausible jumps")
             else:
@@ -311,9 +315,9 @@ class SensorFaultDetector:
                     c.prev = ()
                     c.equal_n = 0
         if fu & FIELDS_GYRO == FIELDS_GYRO:
-            self._vec_channel(t, Sensor.GYRO, imu.gyro_frd_rad_s, cfg.gyro_jump_rad_s)
+            self._vec_channel(t, Sensor.GYRO, self._gyro, imu.gyro_frd_rad_s, cfg.gyro_jump_rad_s)
         if fu & FIELDS_ACCEL == FIELDS_ACCEL:
-            self._vec_channel(t, Sensor.ACCEL, imu.accel_frd_m_s2, cfg.accel_jump_m_s2)
+            self._vec_channel(t, Sensor.ACCEL, self._acc, imu.accel_frd_m_s2, cfg.accel_jump_m_s2)
         if fu & FIELDS_MAG == FIELDS_MAG:
             self._mag(t, imu.mag_frd_gauss, at_rest)
         c = self._baro

@@ -116,6 +116,7 @@ _TIMED = (
     ("  estimator (attitude + position filters)", "ap.estimator", "update"),
     ("  sensor fault checks (IMU, baro, GPS)", "ap.sensor_fdi", "update_imu"),
     ("  commander", "ap.commander", "update"),
+    ("  position + attitude + rate control (one kernel)", "ap.pos_ctrl", "update_cascade"),
     ("  position control", "ap.pos_ctrl", "update"),
     ("  attitude + rate control", "ap.att_ctrl", "update"),
     ("  attitude + rate control", "ap.rate_ctrl", "update"),
