@@ -215,17 +215,6 @@ def _rate_torques(w: Array, rate_sp: Vec3, rate: Vec3, dt: float, axis: int, alp
     return (ax, ay, az), (tx, ty, tz)
 
 
-@numba.njit(cache=True)
-def _cascade_step(
-    att_w: Array, rate_w: Array, q: Quat, q_sp: Quat, yawrate_ff: float, omega: Vec3, dt: float
-) -> tuple[Vec3, Vec3]:
-    """The attitude and the rate loops in one call (:func:`nominal_wrench` without an
-    override): (rate set point [rad/s], torque [N m])."""
-    rate_sp = _attitude_rates(att_w, q, q_sp, dt, yawrate_ff)
-    _, torque = _rate_torques(rate_w, rate_sp, omega, dt, -1, 0.0)
-    return rate_sp, torque
-
-
 def _set_pi(w: Array, o: int, p: float, i: float, int_lim: float, out_lim: float) -> None:
     w[o + _PI_P], w[o + _PI_I], w[o + _PI_ILIM], w[o + _PI_OLIM] = p, i, int_lim, out_lim
 
@@ -341,6 +330,9 @@ class AttitudeController:
 
     def update(self, q: Quat, q_sp: Quat, dt: float, yawrate_ff: float = 0.0) -> Vec3:
         return _attitude_rates(self._w, _quat(q), _quat(q_sp), float(dt), float(yawrate_ff))
+
+
+_QUAT1: Quat = (1.0, 0.0, 0.0, 0.0)
 
 
 def _quat(q: Quat) -> Quat:
@@ -516,9 +508,9 @@ class PositionController:
         kernel call: (attitude set point, thrust [N], wrench, rate set point [rad/s])."""
         ix = self.int_xy
         sp_pos, sp_vel, sp_acc, yaw = self._sp_floats(sp)
-        q_sp, thrust, self.vel_sp, integ, rate_sp, torque = _nominal_step(
-            self._g, state.pos_ned_m, state.vel_ned_m_s, _quat(state.quat_wxyz), sp_pos, sp_vel, sp_acc, yaw,
-            (ix[0], ix[1], self.int_z), float(dt), self.model.mass_kg, att._w, rate._w,
+        q_sp, thrust, self.vel_sp, integ, rate_sp, torque = _cascade_step(
+            True, self._g, state.pos_ned_m, state.vel_ned_m_s, _quat(state.quat_wxyz), sp_pos, sp_vel, sp_acc, yaw,
+            (ix[0], ix[1], self.int_z), float(dt), self.model.mass_kg, att._w, rate._w, _QUAT1, 0.0, 0.0,
             _floats3(state.omega_frd_rad_s),
         )  # fmt: skip
         ix[0], ix[1], self.int_z = integ
@@ -526,7 +518,8 @@ class PositionController:
 
 
 @numba.njit(cache=True)
-def _nominal_step(
+def _cascade_step(
+    with_position: bool,
     g: tuple[float, float, float, float, float, float, float, float, float, float, float, float],
     pos: Vec3,
     vel: Vec3,
@@ -540,16 +533,30 @@ def _nominal_step(
     mass: float,
     att_w: Array,
     rate_w: Array,
+    q_sp: Quat,
+    thrust: float,
+    yawrate_ff: float,
     omega: Vec3,
 ) -> tuple[Quat, float, Vec3, Vec3, Vec3, Vec3]:
-    """The position/velocity cascade (:func:`_position_step`) and the attitude and rate loops
-    on its set point (:func:`_cascade_step`): (attitude set point, thrust [N], velocity set point
-    [m/s], the new velocity integrators, rate set point [rad/s], torque [N m])."""
-    q_sp, thrust, vsp, integ_n = _position_step(
-        g, pos, vel, quat, sp_pos, sp_vel_ff, sp_acc_ff, sp_yaw, integ, dt, mass
-    )
-    rate_sp, torque = _cascade_step(att_w, rate_w, quat, q_sp, 0.0, omega, dt)
-    return q_sp, thrust, vsp, integ_n, rate_sp, torque
+    """The nominal cascade in one call: with ``with_position`` the position/velocity loops
+    (:func:`_position_step`) make the attitude set point and thrust (``q_sp``, ``thrust`` and
+    ``yawrate_ff`` are then unused: no feed-forward), else they are ``q_sp`` and ``thrust``;
+    then the attitude and rate loops on it. Returns (attitude set point, thrust [N], velocity set
+    point [m/s], the velocity integrators, rate set point [rad/s], torque [N m]); without the
+    position loops the velocity set point and integrators are ``sp_vel_ff`` and ``integ`` as given."""
+    vsp = sp_vel_ff
+    if with_position:
+        q_sp, thrust, vsp, integ = _position_step(
+            g, pos, vel, quat, sp_pos, sp_vel_ff, sp_acc_ff, sp_yaw, integ, dt, mass
+        )
+        yawrate_ff = 0.0
+    rate_sp = _attitude_rates(att_w, quat, q_sp, dt, yawrate_ff)
+    _, torque = _rate_torques(rate_w, rate_sp, omega, dt, -1, 0.0)
+    return q_sp, thrust, vsp, integ, rate_sp, torque
+
+
+_NO_GAINS = (0.0,) * 12  # the position loops' arguments when the cascade starts at the attitude
+_Z3: Vec3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -575,9 +582,10 @@ def nominal_wrench(
 ) -> tuple[WrenchSetpoint, Vec3]:
     """Attitude setpoint -> (wrench for the allocator, rate setpoint)."""
     if override is None:  # the usual frame: both loops in one kernel call
-        rate_sp, torque = _cascade_step(
-            att._w, rate._w, _quat(state.quat_wxyz), _quat(att_sp.quat_wxyz), float(att_sp.yawrate_ff_rad_s),
-            _floats3(state.omega_frd_rad_s), float(dt),
+        _, _, _, _, rate_sp, torque = _cascade_step(
+            False, _NO_GAINS, _Z3, _Z3, _quat(state.quat_wxyz), _Z3, _Z3, _Z3, 0.0, _Z3, float(dt), 0.0, att._w,
+            rate._w, _quat(att_sp.quat_wxyz), float(att_sp.thrust_n), float(att_sp.yawrate_ff_rad_s),
+            _floats3(state.omega_frd_rad_s),
         )  # fmt: skip
         return WrenchSetpoint(att_sp.thrust_n, torque), rate_sp
     rate_sp = att.update(state.quat_wxyz, att_sp.quat_wxyz, dt, att_sp.yawrate_ff_rad_s)

@@ -381,16 +381,10 @@ def _fit_lambda(saa: float, sab: float, sbb: float, saq: float, sbq: float, prio
 
 @numba.njit(cache=True)
 def _fdi_kernel(
-    w: Array,
-    cmd: Array,
-    S: Array,
-    E: Array,
-    spins: Array,
-    prm: Array,
-    failed: Array,
-    pairs: npt.NDArray[np.int64],
-    SP: Array,
-    partner: npt.NDArray[np.int64],
+    wf: Array,
+    wi: npt.NDArray[np.int64],
+    n: int,
+    n_pairs: int,
     dt: float,
     gx: float,
     gy: float,
@@ -412,9 +406,12 @@ def _fdi_kernel(
     instantaneous detection tests (``n + p`` for the opposite pair ``pairs[p]``; -1: none;
     -2: gated, the detection window was cleared). ``failed[i] > 0.5`` marks declared rotors;
     ``SP`` holds the pair hypotheses' detection-window sums (rows as ``S``: SAR, SAA, SRR,
-    DELTA, J).
+    DELTA, J). The state is in the detector's workspaces: ``wf`` (floats, :func:`_wf_views_py`) and
+    ``wi`` (the pairs' rotor indices (n_pairs x 2), then each rotor's declared partner (n)).
     """
-    n = w.shape[0]
+    w, cmd, S, E, spins, prm, failed, SP = _wf_views(wf, n, n_pairs)
+    pairs = wi[: 2 * n_pairs].reshape(n_pairs, 2)
+    partner = wi[2 * n_pairs : 2 * n_pairs + n]
     _propagate_motors(w, cmd, dt, prm, S)
     if not estimate:
         return -2
@@ -638,12 +635,11 @@ def _fdi_kernel(
 
 
 def _wf_size(n: int, n_pairs: int) -> int:
-    """Length of the detector's float workspace (layout in :func:`_wf_views`)."""
+    """Length of the detector's float workspace (layout in :func:`_wf_views_py`)."""
     return (4 + _S_ROWS + 4) * n + _P_SIZE + 5 * n_pairs
 
 
-@numba.njit(cache=True)
-def _wf_views(wf: Array, n: int, n_pairs: int) -> tuple[Array, Array, Array, Array, Array, Array, Array, Array]:
+def _wf_views_py(wf: Array, n: int, n_pairs: int) -> tuple[Array, Array, Array, Array, Array, Array, Array, Array]:
     """Views of the float workspace: the motor model's speeds (n), the commands (n), the
     statistics S (_S_ROWS x n), the effectiveness matrix E (4 x n), the spin directions (n),
     the parameters (_P_SIZE), the declared flags (n) and the pairs' sums SP (5 x n_pairs)."""
@@ -666,35 +662,7 @@ def _wf_views(wf: Array, n: int, n_pairs: int) -> tuple[Array, Array, Array, Arr
     return w, cmd, S, E, spins, prm, failed, SP
 
 
-@numba.njit(cache=True)
-def _fdi_frame(
-    wf: Array,
-    wi: npt.NDArray[np.int64],
-    n: int,
-    n_pairs: int,
-    dt: float,
-    gx: float,
-    gy: float,
-    gz: float,
-    px: float,
-    py: float,
-    pz: float,
-    az: float,
-    estimate: bool,
-    lam_thr: float,
-    min_ev2: float,
-    min_frac: float,
-    iso_ratio: float,
-) -> int:
-    """:func:`_fdi_kernel` on the detector's workspaces: ``wf`` (floats, :func:`_wf_views`) and
-    ``wi`` (the pairs' rotor indices (n_pairs x 2), then each rotor's declared partner (n))."""
-    w, cmd, S, E, spins, prm, failed, SP = _wf_views(wf, n, n_pairs)
-    pairs = wi[: 2 * n_pairs].reshape(n_pairs, 2)
-    partner = wi[2 * n_pairs : 2 * n_pairs + n]
-    return _fdi_kernel(
-        w, cmd, S, E, spins, prm, failed, pairs, SP, partner, dt, gx, gy, gz, px, py, pz, az, estimate, lam_thr,
-        min_ev2, min_frac, iso_ratio,
-    )  # fmt: skip
+_wf_views = numba.njit(cache=True)(_wf_views_py)  # the same, inside the kernel
 
 
 def _opposite_pairs(model: VehicleParams) -> npt.NDArray[np.int64]:
@@ -745,7 +713,7 @@ class RotorFaultDetector:
         n_pairs = pairs.shape[0]
         self._n_pairs = n_pairs
         # the kernel's state in two flat workspaces (two arguments instead of ten; layout in
-        # _fdi_frame): floats, and the int64 index arrays; the attributes below are views of them
+        # _fdi_kernel): floats, and the int64 index arrays; the attributes below are views of them
         self._wf = np.zeros(_wf_size(n, n_pairs))
         self._wi = np.zeros(2 * n_pairs + n, dtype=np.int64)
         self._make_views()
@@ -768,7 +736,7 @@ class RotorFaultDetector:
 
     def _make_views(self) -> None:
         n, n_pairs = self._n, self._n_pairs
-        views = _wf_views(self._wf, n, n_pairs)
+        views = _wf_views_py(self._wf, n, n_pairs)
         self._w_model, self._cmd, self._S, self._E, self._spins, self._prm, self._failed_arr, self._SP = views
         self._pairs = self._wi[: 2 * n_pairs].reshape(n_pairs, 2)
         self._partner = self._wi[2 * n_pairs :]
@@ -844,7 +812,7 @@ class RotorFaultDetector:
                 pg = (0.0, 0.0, 0.0)
             n_failed = len(self._detected_time) - self._detected_time.count(None)
             thr = cfg.fail_threshold if n_failed == 0 else cfg.second_fail_threshold
-            code = _fdi_frame(
+            code = _fdi_kernel(
                 self._wf, self._wi, self._n, self._n_pairs, dt_us * 1e-6, gx, gy, gz, pg[0], pg[1], pg[2], az,
                 estimate, thr, self._min_ev2, cfg.min_fit_frac, cfg.isolation_ratio,
             )  # fmt: skip
