@@ -190,7 +190,8 @@ class Autopilot:
         self.controller = "nominal"
         self.wrench = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
         self.rate_sp = (0.0, 0.0, 0.0)
-        self.att_sp: AttitudeSetpoint | None = None
+        self._att_sp: AttitudeSetpoint | None = None
+        self._att_sp_raw: tuple[tuple[float, float, float, float], float] | None = None
         self.last_sp: PositionSetpoint | None = None
         self.emergency = False
         self.failsafe = False
@@ -210,6 +211,18 @@ class Autopilot:
         self._tune_gains_flown: Gains | None = None
         self.tune_abort = False
         self.tune_hold: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def att_sp(self) -> AttitudeSetpoint | None:
+        """The attitude set point of the last frame flown on the nominal cascade (built when read)."""
+        if self._att_sp is None and self._att_sp_raw is not None:
+            self._att_sp = AttitudeSetpoint(*self._att_sp_raw)
+        return self._att_sp
+
+    @att_sp.setter
+    def att_sp(self, value: AttitudeSetpoint | None) -> None:
+        self._att_sp = value
+        self._att_sp_raw = None
 
     # ------------------------------------------------------------------ parameters
     def _make_estimator(self) -> Estimator:
@@ -613,7 +626,7 @@ class Autopilot:
         imu: ImuFrame,
         gps: GpsFix | None,
         gps_ned: tuple[tuple[float, float, float], tuple[float, float, float]] | None,
-    ) -> Any:
+    ) -> None:
         """Sensor fault checks on this frame, then the estimator on the sensors still trusted."""
         fdi = self.sensor_fdi
         est = self.estimator
@@ -624,7 +637,7 @@ class Autopilot:
         fdi.gps_timeout(t)
         gps_use = gps_ned
         # with a failed IMU the prediction is the model's: GPS and baro are fused, not judged by it
-        gate = not (fdi.faulty(Sensor.GYRO) or fdi.faulty(Sensor.ACCEL))
+        gate = fdi.fault_mask & 3 == 0  # neither the gyro (bit 0) nor the accelerometer (bit 1) faulty
         if gps_ned is not None and gps is not None and pos.initialised:
             p, v = gps_ned
             raw = (gps.lat_deg, gps.lon_deg, gps.alt_msl_m, *gps.vel_ned_m_s)
@@ -661,12 +674,12 @@ class Autopilot:
             model_w = self._propagate_model_rates()
         else:
             self._model_omega = est.omega
-        out = est.update(imu, gps_use, trust, model_f, model_w, down)
+        est.step(imu, gps_use, trust, model_f, model_w, down)
         if fdi.events:
             for ev in fdi.drain_events():
                 self._on_sensor_event(ev)
-        self._sensor_failsafe(t)
-        return out
+        if fdi.fault_mask or self._pos_loss_us is not None:  # (otherwise no failsafe can apply)
+            self._sensor_failsafe(t)
 
     def _propagate_model_rates(self) -> tuple[float, float, float]:
         """Body rates from the torque set point (rigid body, the autopilot's model) while the
@@ -822,18 +835,18 @@ class Autopilot:
                 gps.fix_type,
                 gps.satellites_visible,
             )
+        est = self.estimator
         if int(self.params.get("SENS_FDI_EN")) == 1:
-            est = self._sensor_checked_update(imu, gps, gps_ned)
+            self._sensor_checked_update(imu, gps, gps_ned)
         else:
-            est = self.estimator.update(imu, gps_ned)
+            est.step(imu, gps_ned)
         if int(self.params.get("SYS_GT_CTRL")) == 1 and truth is not None:
             state = FlightState(
-                t, truth.quat_wxyz, truth.omega_frd_rad_s, truth.pos_ned_m, truth.vel_ned_m_s, est.accel_frd_m_s2
+                t, truth.quat_wxyz, truth.omega_frd_rad_s, truth.pos_ned_m, truth.vel_ned_m_s, est.accel
             )
         else:
-            state = FlightState(
-                t, est.quat_wxyz, est.omega_frd_rad_s, est.pos_ned_m, est.vel_ned_m_s, est.accel_frd_m_s2
-            )
+            pos, vel = est.pos.pos_vel()
+            state = FlightState(t, est.att.q, est.omega, pos, vel, est.accel)
         self.state = state
 
         cmd_out = self.commander.update(state, dt)
@@ -887,17 +900,21 @@ class Autopilot:
             self.att_sp, self.wrench, self.rate_sp = attitude_wrench(
                 att_tgt, state, self.att_ctrl, self.rate_ctrl, thrust_max, dt
             )
+        elif self.tuner is None:  # the usual frame: the position, attitude and rate loops in one call
+            q_sp, thrust, self.wrench, self.rate_sp = self.pos_ctrl.update_cascade(
+                state, sp, dt, self.att_ctrl, self.rate_ctrl
+            )
+            self._att_sp_raw = (q_sp, thrust)
+            self._att_sp = None  # built when read (:attr:`att_sp`)
         else:
             self.att_sp = self.pos_ctrl.update(state, sp, dt)
-            override = self._autotune_step(state) if self.tuner is not None else None
+            override = self._autotune_step(state)
             self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
         eff = self.effectiveness if self.controller == "ftc_partial" else None
-        res = self.allocator.allocate(self.wrench, eff)
-        if res.yaw_sacrificed and self.controller == "ftc_partial" and "yaw_given_up" not in self.extra:
+        self.speed_cmd, self.controls, yaw_sacrificed = self.allocator.allocate_commands(self.wrench, eff)
+        if yaw_sacrificed and self.controller == "ftc_partial" and "yaw_given_up" not in self.extra:
             self.extra["yaw_given_up"] = 1.0
             self.say(Severity.WARNING, "FTC: yaw authority insufficient, yaw sacrificed")
-        self.speed_cmd = res.speed_cmd_rad_s
-        self.controls = res.controls_norm
         self._detect(imu)
         return ActuatorCommand(t, self.controls, True)
 
@@ -937,7 +954,9 @@ class Autopilot:
             gyro = (math.nan, math.nan, math.nan)
         fs = self.detector.update(imu.time_us, gyro, imu.accel_frd_m_s2, self.speed_cmd, in_air)
         self.fault_status = fs
-        self.extra.update(zip(self._lam_keys, fs.effectiveness_est, strict=True))
+        extra = self.extra
+        for key, lam in zip(self._lam_keys, fs.effectiveness_est, strict=True):
+            extra[key] = lam
         if any(fs.failed):
             self.effectiveness = tuple(
                 max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(fs.effectiveness_est, fs.failed, strict=True)
