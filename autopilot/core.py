@@ -704,7 +704,8 @@ class Autopilot:
             return
         critical = s in (Sensor.GYRO, Sensor.ACCEL)
         self.say(Severity.EMERGENCY if critical else Severity.CRITICAL, ev.text)
-        self.extra[f"SNS{int(s)}_DET_T"] = ev.time_us * 1e-6
+        if ev.first:  # the detection time of this fault (a later TIMEOUT of it does not move it)
+            self.extra[f"SNS{int(s)}_DET_T"] = ev.time_us * 1e-6
         if s == Sensor.GPS:
             if self._pos_loss_us is None:
                 self._pos_loss_us = ev.time_us

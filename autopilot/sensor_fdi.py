@@ -152,6 +152,7 @@ class SensorEvent:
     sensor: Sensor
     fault: SensorFault
     detail: str
+    first: bool = True  # the first event of the fault (the sensor was trusted before it)
 
     @property
     def text(self) -> str:
@@ -227,13 +228,19 @@ class SensorFaultDetector:
         return out
 
     def _declare(self, t: int, s: Sensor, fault: SensorFault, detail: str) -> None:
+        """Sensor ``s`` is faulty (``fault``): an event when it was trusted until now, or when its
+        data stopped (TIMEOUT) after another fault. Another kind while already faulty (a stuck
+        barometer is also out of the innovation gate: STUCK, then GARBAGE, in every frame) only
+        updates the kind: announcing each change flooded the link with two texts a frame."""
         c = self.ch[s]
         if c.fault == fault:
             return
+        first = c.fault == SensorFault.OK
         c.fault = fault
         c.good_since_us = -1
         self.fault_mask |= 1 << int(s)
-        self.events.append(SensorEvent(t, s, fault, detail))
+        if first or fault == SensorFault.TIMEOUT:
+            self.events.append(SensorEvent(t, s, fault, detail, first))
 
     def _good(self, t: int, s: Sensor, why: str) -> None:
         """A sample passed every check: count towards recovery of a faulty sensor."""

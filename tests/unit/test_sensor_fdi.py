@@ -254,3 +254,28 @@ def test_baro_garbage_while_spinning_after_a_complete_rotor_loss_is_survived() -
     assert pr.ap.failed == (True, False, False, False)
     assert not pr.sim.crashed
     assert max(abs(z + 5.0) for z in zs) < 0.5, f"height error up to {max(abs(z + 5.0) for z in zs):.2f} m"
+
+
+def test_a_stuck_barometer_out_of_the_gate_is_announced_once_not_in_every_frame() -> None:
+    """A stuck baro is also far from the filter's height: STUCK and GARBAGE take turns as the
+    kind, but only the first is an event (each change had been two STATUSTEXTs a frame); its
+    detection stays the first one; a GPS that stops after a glitch is announced again."""
+    rng = np.random.default_rng(4)
+    cfg = SensorFdiConfig()
+    det = SensorFaultDetector(cfg)
+    t = _run(det, 500, rng)
+    det.drain_events()
+    f0 = _frame(rng, t)
+    events = []
+    for _ in range(1500):
+        t = _run(det, 1, rng, t, abs_pressure_hpa=f0.abs_pressure_hpa, pressure_alt_m=f0.pressure_alt_m)
+        det.check_baro(t, 40.0, 0.01)
+        events += det.drain_events()
+    assert det.faulty(Sensor.BARO)
+    assert [(e.sensor, e.first) for e in events] == [(Sensor.BARO, True)], [e.text for e in events]
+    # GPS: a glitch, then no fixes at all: two events, the second not the fault's first
+    det._declare(t, Sensor.GPS, SensorFault.GARBAGE, "jump")
+    det._declare(t + 4000, Sensor.GPS, SensorFault.STUCK, "equal")
+    det._declare(t + 8000, Sensor.GPS, SensorFault.TIMEOUT, "no fix")
+    ev = det.drain_events()
+    assert [(e.fault, e.first) for e in ev] == [(SensorFault.GARBAGE, True), (SensorFault.TIMEOUT, False)]
