@@ -171,6 +171,12 @@ def test_free_running_complete_loss_at_hover_meets_the_lockstep_targets(tmp_path
     ap = _autopilot_summary(ap_json)
     report = {"metrics": m, "detection_s": det_s, "free": summary["free_running"], "budget": ap["frame_budget"]}
 
+    fr = summary["free_running"]
+    print(
+        f"free-running complete loss: detection {det_s * 1e3:.0f} ms, axis back {m['axis_settle_s']:.2f} s, "
+        f"altitude loss {m['alt_loss_m']:.2f} m, drift {m['hmax_m']:.2f} m, touchdown {touchdown(summary)}; "
+        f"simulator {fr}"
+    )
     assert summary["lockstep"] is False
     assert any(tx.startswith("FTC: spin-up planned") for tx in texts), texts
     assert m["n"] > 1000, "ground truth stream too sparse"
