@@ -548,7 +548,7 @@ class VehicleClient:
             if it is None:
                 return MissionTransfer(None, tuple(got), counts[0], counts[1])
             got.append(
-                WireItem(int(it.frame), int(it.command), int(it.current), int(it.autocontinue), float(it.param1),
+                WireItem(seq, int(it.frame), int(it.command), int(it.current), int(it.autocontinue), float(it.param1),
                          float(it.param2), float(it.param3), float(it.param4), int(it.x), int(it.y), float(it.z))
             )  # fmt: skip
         self.mav.mission_ack_send(ts, tc, mavlink2.MAV_MISSION_ACCEPTED, mission_type)

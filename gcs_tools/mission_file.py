@@ -16,8 +16,9 @@ A bad file is refused with :class:`MissionFileError` naming the line and the fie
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
+
+from autopilot.mission import MissionItem
 
 HEADER = "QGC WPL 110"
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})  # MAV_FRAME_GLOBAL* (x/y in degrees)
@@ -30,24 +31,7 @@ class MissionFileError(ValueError):
     """A mission file that cannot be read: the message names the file, line and field."""
 
 
-@dataclass(frozen=True)
-class WireItem:
-    """One mission item as MISSION_ITEM_INT carries it (``seq`` is its place in the mission).
-
-    ``x``/``y``: degE7 in global frames, else the value x 1e4; ``z``: metres (or the command's
-    unit); params per MAV_CMD."""
-
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
+WireItem = MissionItem  # one MISSION_ITEM_INT as sent (the flight stack's record; ``seq`` its place)
 
 
 def _x_from_file(value: float, frame: int) -> int:
@@ -91,7 +75,8 @@ def parse_mission_text(text: str, source: str = "<text>") -> list[WireItem]:
         if max(abs(x), abs(y)) > 2**31 - 1:
             raise MissionFileError(f"{source}: line {lineno}: field x or y does not fit MISSION_ITEM_INT")
         items.append(
-            WireItem(
+            MissionItem(
+                len(items),
                 frame,
                 command,
                 int(current != 0),

@@ -134,11 +134,11 @@ def test_commands_and_parameters_complete_over_a_lossy_link_and_act_once(tmp_pat
 def _mission() -> list[WireItem]:
     """Takeoff to 5 m, three waypoints of a 6 m square, land: global frame 3 (relative altitude),
     as QGroundControl writes a plan file."""
-    out = [WireItem(3, 22, 1, 1, 0.0, 0.0, 0.0, NAN, 0, 0, 5.0)]
+    out = [WireItem(0, 3, 22, 1, 1, 0.0, 0.0, 0.0, NAN, 0, 0, 5.0)]
     for n, e in ((6.0, 0.0), (6.0, 6.0), (0.0, 6.0)):
         lat, lon, _ = ned_to_geodetic(n, e, 0.0, HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_MSL_M)
-        out.append(WireItem(3, 16, 0, 1, 0.0, 0.5, 0.0, NAN, round(lat * 1e7), round(lon * 1e7), 5.0))
-    out.append(WireItem(3, 21, 0, 1, 0.0, 0.0, 0.0, NAN, 0, 0, 0.0))
+        out.append(WireItem(len(out), 3, 16, 0, 1, 0.0, 0.5, 0.0, NAN, round(lat * 1e7), round(lon * 1e7), 5.0))
+    out.append(WireItem(len(out), 3, 21, 0, 1, 0.0, 0.0, 0.0, NAN, 0, 0, 0.0))
     return out
 
 

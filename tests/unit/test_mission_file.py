@@ -69,7 +69,7 @@ _finite = st.floats(-1e6, 1e6, allow_nan=False)
 def test_any_items_survive_the_text_round_trip(
     rows: list[tuple[int, int, int, int, float, float, float, float, int, int, float]],
 ) -> None:
-    items = [WireItem(*r) for r in rows]
+    items = [WireItem(i, *r) for i, r in enumerate(rows)]
     again = parse_mission_text(format_mission_text(items))
     assert format_mission_text(again) == format_mission_text(items)
     assert [(it.frame, it.command, it.x, it.y) for it in again] == [(it.frame, it.command, it.x, it.y) for it in items]
