@@ -153,6 +153,10 @@ class Gcs:
         self.step_s = step_s
         self._sync_id = 0
         self.on_message: Callable[[Any], None] | None = None  # called with every message received
+        # clocked: at most this many simulated s per wall s in the waits (None: as fast as the pair
+        # runs), for clients that send on the wall clock what the vehicle judges in simulated time
+        # (a MAVSDK offboard set point stream: 20 Hz of wall time is 2 Hz of simulated time at 10x)
+        self.pace: float | None = None
 
     def heartbeat(self) -> None:
         now = time.monotonic()
@@ -241,7 +245,11 @@ class Gcs:
             if self.clock is None:
                 self.pump()
             elif not pred():
+                t0 = time.monotonic()
                 self.run_until(self.sim_time_s + self.step_s, max(1.0, end - time.monotonic()))
+                if self.pace is not None:  # hold the clock until the wall has caught up
+                    while (rest := t0 + self.step_s / self.pace - time.monotonic()) > 0:
+                        self.pump(rest)
             if pred():
                 return
         raise AssertionError(f"timed out waiting for {what}; last texts: {self.texts[-5:]}")
@@ -249,10 +257,10 @@ class Gcs:
     def wait_sim(self, seconds: float, timeout_s: float = 120.0) -> None:
         """Let ``seconds`` of simulated time pass."""
         start = self.sim_time_s
-        if self.clock is not None:
+        if self.clock is not None and self.pace is None:
             self.run_until(start + seconds, timeout_s)
             return
-        self.wait(lambda: self.sim_time_s >= start + seconds, timeout_s, f"{seconds} s of simulated time")
+        self.wait(lambda: self.sim_time_s >= start + seconds - 1e-9, timeout_s, f"{seconds} s of simulated time")
 
     def release_clock(self) -> None:
         """Clocked pair: let the simulator run freely from now on (e.g. before stopping the pair)."""

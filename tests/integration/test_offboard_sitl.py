@@ -62,6 +62,10 @@ def test_mavsdk_offboard_square_velocity_nan_complete_loss_and_loss_failsafe(tmp
             gcs.wait_sim(0.2)
             assert any("Switching to Offboard is currently not available" in t for t in texts_since(gcs, n))
 
+            # MAVSDK streams its set points on the wall clock (20 Hz) and the vehicle judges the stream
+            # in simulated time (> 2 Hz for 1 s to enter, COM_OF_LOSS_T to keep it): at the pair's
+            # full speed (about 10x) that is 2 Hz, too few; at most 2 simulated s per wall s, 10 Hz
+            gcs.pace = 2.0
             ob = Offboard(system)
             ob.set_position_ned(PositionNedYaw(0.0, 0.0, -ALT_M, 0.0))
             gcs.wait_sim(1.5)  # > 2 Hz for more than 1 s
