@@ -333,14 +333,19 @@ def _run(args: argparse.Namespace) -> int:
     from autopilot.signing import SigningKeyError
     from gcs_tools import commands
 
-    if args.command == "mission" and args.action == "upload":  # a bad file is refused before connecting
-        from gcs_tools.mission_file import MissionFileError, read_mission_file
-
-        try:
-            read_mission_file(Path(args.file))
-        except MissionFileError as exc:
-            print(f"ftc mission upload: {exc}", file=sys.stderr)
+    mission_items = None
+    if args.command == "mission":  # bad options and a bad file are refused before connecting
+        if args.retries < 0 or not args.retry_timeout > 0:
+            print("ftc mission: --retries must be >= 0 and --retry-timeout > 0", file=sys.stderr)
             return 2
+        if args.action == "upload":
+            from gcs_tools.mission_file import MissionFileError, read_mission_file
+
+            try:
+                mission_items = read_mission_file(Path(args.file))
+            except MissionFileError as exc:
+                print(f"ftc mission upload: {exc}", file=sys.stderr)
+                return 2
     try:
         client = _client(args)
     except (ConnectionError, SigningKeyError) as exc:
@@ -388,11 +393,10 @@ def _run(args: argparse.Namespace) -> int:
             ]
             return commands.run_param(client, args.action, extra, out)
         if args.command == "mission":
-            path = getattr(args, "file", None) or getattr(args, "output", None)
-            if args.retries < 0 or not args.retry_timeout > 0:
-                print("ftc mission: --retries must be >= 0 and --retry-timeout > 0", file=sys.stderr)
-                return 2
-            return commands.run_mission(client, args.action, path, out, args.retries, args.retry_timeout)
+            return commands.run_mission(
+                client, args.action, out, items=mission_items, output=getattr(args, "output", None),
+                retries=args.retries, timeout_s=args.retry_timeout,
+            )  # fmt: skip
         if args.command == "inject":
             try:
                 if args.target == "motor":

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+from autopilot.mission import MissionItem
 from ftc_common.px4 import MODE_BY_NAME, Px4Mode
 from gcs_tools.client import (
     MAV_PARAM_TYPE_INT32,
@@ -24,12 +25,7 @@ from gcs_tools.client import (
     VehicleClient,
     mavlink2,
 )
-from gcs_tools.mission_file import (
-    MissionFileError,
-    format_mission_text,
-    read_mission_file,
-    write_mission_file,
-)
+from gcs_tools.mission_file import format_mission_text, write_mission_file
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_NAV_TAKEOFF = 22
@@ -197,17 +193,20 @@ def mission_result_name(result: int | None) -> str:
 
 
 def run_mission(
-    client: VehicleClient, action: str, path: str | None, out: TextIO, retries: int = 5, timeout_s: float = 1.5
+    client: VehicleClient,
+    action: str,
+    out: TextIO,
+    *,
+    items: list[MissionItem] | None = None,
+    output: str | None = None,
+    retries: int = 5,
+    timeout_s: float = 1.5,
 ) -> int:
-    """``ftc mission upload FILE|download [-o FILE]|clear`` (QGC WPL 110 files; by default
-    QGroundControl's retries: each answer awaited ``timeout_s``, ``retries`` resends)."""
+    """``ftc mission upload FILE|download [-o FILE]|clear``: upload ``items`` (read from the
+    QGC WPL 110 file), download to ``output`` (None: print it), clear; by default with
+    QGroundControl's retries (each answer awaited ``timeout_s``, ``retries`` resends)."""
     if action == "upload":
-        assert path is not None
-        try:
-            items = read_mission_file(Path(path))
-        except MissionFileError as exc:
-            print(f"ftc mission upload: {exc}", file=out)
-            return 2
+        assert items is not None
         res = client.mission_upload(items, retries=retries, timeout_s=timeout_s)
         print(f"mission upload of {len(items)} items: {mission_result_name(res.result)}"
               f" ({res.sends} messages sent, {res.timeouts} timeouts)", file=out)  # fmt: skip
@@ -217,11 +216,11 @@ def run_mission(
         if not res.accepted:
             print(f"mission download: {mission_result_name(res.result)} after {len(res.items)} items", file=out)
             return 1
-        if path is None:
+        if output is None:
             out.write(format_mission_text(list(res.items)))
         else:
-            write_mission_file(Path(path), list(res.items))
-            print(f"saved {len(res.items)} mission items to {path}", file=out)
+            write_mission_file(Path(output), list(res.items))
+            print(f"saved {len(res.items)} mission items to {output}", file=out)
         return 0
     res = client.mission_clear(retries=retries, timeout_s=timeout_s)
     print(f"mission clear: {mission_result_name(res.result)}", file=out)

@@ -42,7 +42,6 @@ _OSQP_V1 = int(str(osqp.__version__).split(".")[0]) >= 1
 _WARM: dict[str, bool] = {"warm_starting": True} if _OSQP_V1 else {"warm_start": True}
 _NO_RAISE: dict[str, bool] = {"raise_error": False} if _OSQP_V1 else {}
 _POLISH_OFF: dict[str, bool] = {"polishing": False} if _OSQP_V1 else {"polish": False}
-_INFTY = 1e30  # OSQP_INFTY: OSQP treats bounds beyond it as infinite
 
 
 def augment_incremental(A_m: Array, B_m: Array, C_m: Array) -> tuple[Array, Array, Array]:
@@ -301,9 +300,10 @@ class LaguerreMpc:
             if _OSQP_V1:
                 # OSQP 1.x's own solver object: OSQP.update/solve add ~60 us of Python per frame
                 # (constant lookups, a derivative cache, an info namespace) around these calls;
-                # the bounds are finite here, so OSQP.update's clamp to +-OSQP_INFTY changes nothing
+                # OSQP.update's clamp of the bounds to +-OSQP_INFTY (1e30) is left out: they are
+                # input limits and output limits of at most 1e20 (an absent one), never beyond it
                 ext = self._osqp._solver
-                ext.update_data_vec(q=qv, l=np.maximum(lo, -_INFTY), u=np.minimum(hi, _INFTY))
+                ext.update_data_vec(q=qv, l=lo, u=hi)
                 ext.solve()
                 iters = int(ext.info.iter)
                 x_sol = ext.solution.x

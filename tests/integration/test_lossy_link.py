@@ -187,3 +187,9 @@ def test_a_bad_mission_file_is_refused_before_connecting(tmp_path: Path, capsys:
     assert cli.main(["mission", "upload", str(bad), "--connect", "udpin:127.0.0.1:9", "--timeout", "0.1"]) == 2
     err = capsys.readouterr().err
     assert "line 2: field z 'five' is not a number" in err, err
+
+
+def test_bad_mission_retry_options_are_refused_before_connecting(capsys: pytest.CaptureFixture[str]) -> None:
+    for bad in (["--retries", "-1"], ["--retry-timeout", "0"]):
+        assert cli.main(["mission", "clear", "--connect", "udpin:127.0.0.1:9", "--timeout", "0.1", *bad]) == 2
+        assert "--retries must be >= 0 and --retry-timeout > 0" in capsys.readouterr().err
