@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import numba
 import numpy as np
 import numpy.typing as npt
 import osqp
@@ -87,6 +88,76 @@ def omega_psi(
         Omega += phi_t.T @ Q @ phi_t
         Psi += phi_t.T @ Q @ A_pow
     return Omega, Psi, Phi
+
+
+# ---- per-solve kernels (numba) ----------------------------------------------------------------
+# The products call BLAS through numba's np.dot with the operands' layouts as numpy's ``@`` had
+# them (C-contiguous matrix times vector, vector times C-contiguous matrix, vector dot vector), so
+# they go to the same OpenBLAS kernels and sum in the same order: the results are numpy's bit for bit.
+@numba.njit(cache=True)
+def _qp_vectors(
+    psi2: Array, x: Array, u_prev: Array, u_min: Array, top: Array, n_pts: int,
+    ca_pow: Array, y_lo: Array, y_hi: Array, q: Array, lo: Array, hi: Array,
+) -> None:  # fmt: skip
+    """The QP's vectors for augmented state ``x`` and last input ``u_prev``, in place: ``q = 2 Psi x``
+    (``psi2`` = 2 Psi), the bounds ``lo``/``hi``: the input limits ``u_min``/``top`` minus ``u_prev``
+    at each of the ``n_pts`` constraint points, then the output limits minus their free response
+    ``ca_pow x``."""
+    q[:] = np.dot(psi2, x)
+    nu = u_prev.size
+    for k in range(n_pts):
+        for i in range(nu):
+            lo[k * nu + i] = u_min[i] - u_prev[i]
+            hi[k * nu + i] = top[i] - u_prev[i]
+    if y_lo.size:
+        cx = np.dot(ca_pow, x)
+        m = nu * n_pts
+        for i in range(y_lo.size):
+            lo[m + i] = y_lo[i] - cx[i]
+            hi[m + i] = y_hi[i] - cx[i]
+
+
+@numba.njit(cache=True)
+def _upper_limit(u_max: Array, u_min: Array, out: Array) -> None:
+    """``out = np.maximum(u_max, u_min)`` (a replaced upper limit never below the lower one)."""
+    for i in range(out.size):
+        a, b = u_max[i], u_min[i]
+        out[i] = a if (a >= b or a != a) else b  # NaN propagates, as np.maximum
+
+
+@numba.njit(cache=True)
+def _first_move(
+    l0: Array, eta: Array, u_prev: Array, u_min: Array, top: Array, tol: Array
+) -> tuple[Array, Array, bool, float]:
+    """``(du, u_now, outside, excess)``: the first move ``du = L0 eta``, ``u_now = u_prev + du``, whether
+    ``u_now`` leaves [u_min, top] by more than ``tol`` and by how much at most (0 inside)."""
+    du = np.dot(l0, eta)
+    u_now = u_prev + du
+    viol = False
+    lo_max = u_min[0] - u_now[0]
+    hi_max = u_now[0] - top[0]
+    for i in range(u_now.size):
+        if u_now[i] < u_min[i] - tol[i] or u_now[i] > top[i] + tol[i]:
+            viol = True
+        a = u_min[i] - u_now[i]
+        b = u_now[i] - top[i]
+        if a > lo_max or a != a:  # numpy's max: a NaN wins and stays
+            lo_max = a
+        if b > hi_max or b != b:
+            hi_max = b
+    # Python's max(0.0, lo_max, hi_max): the first of the largest, NaN never replaces
+    excess = 0.0
+    if lo_max > excess:
+        excess = lo_max
+    if hi_max > excess:
+        excess = hi_max
+    return du, u_now, viol, excess
+
+
+@numba.njit(cache=True)
+def _cost(eta: Array, omega: Array, psi: Array, x: Array) -> float:
+    """``eta^T Omega eta + 2 eta^T Psi x`` (eq. 5.24 without the eta-independent term)."""
+    return np.dot(np.dot(eta, omega), eta) + np.dot(np.dot(2.0 * eta, psi), x)
 
 
 @dataclass(frozen=True)
@@ -197,6 +268,11 @@ class LaguerreMpc:
             self._y_lo = np.where(np.isfinite(lo), lo, -1e20)[keep]
             self._y_hi = np.where(np.isfinite(hi), hi, 1e20)[keep]
         self.A_con = np.vstack([self._A_u, self._A_y])
+        self._psi2 = np.ascontiguousarray(2.0 * self.Psi)  # q = 2 Psi x
+        self.L0 = np.ascontiguousarray(self.L0)
+        n_con = self.A_con.shape[0]
+        self._q, self._lo, self._hi = np.zeros(n_eta), np.zeros(n_con), np.zeros(n_con)  # the solves' buffers
+        self._top = np.zeros(p)  # a replaced upper input limit (never below u_min)
         P = sp.csc_matrix(np.triu(2.0 * self.Omega))
         self._osqp: osqp.OSQP | None = None
         self._hild: HildrethSolver | None = None
@@ -253,16 +329,13 @@ class LaguerreMpc:
     def _bounds(self, x: Array, u_prev: Array, u_max: Array | None = None) -> tuple[Array, Array]:
         """The constraint bounds ``(l, u)`` of the QP: the input limits minus ``u_prev`` at each
         constraint point, then the output limits minus their free response (fresh arrays)."""
-        nu, npts = len(u_prev), self._n_pts
-        m = nu * npts
-        lo = np.empty(m + len(self._y_lo))
+        lo = np.empty(self._n_pts * len(u_prev) + len(self._y_lo))
         hi = np.empty_like(lo)
-        lo[:m].reshape(npts, nu)[:] = self.u_min - u_prev  # np.tile's values, without its overhead
-        hi[:m].reshape(npts, nu)[:] = (self.u_max if u_max is None else u_max) - u_prev
-        if len(self._y_lo):
-            cx = self._CA_pow @ x
-            np.subtract(self._y_lo, cx, out=lo[m:])
-            np.subtract(self._y_hi, cx, out=hi[m:])
+        top = self.u_max if u_max is None else np.asarray(u_max, dtype=float)
+        x = np.ascontiguousarray(x, dtype=float)
+        u_prev = np.ascontiguousarray(u_prev, dtype=float)
+        _qp_vectors(self._psi2, x, u_prev, self.u_min, top, self._n_pts, self._CA_pow, self._y_lo, self._y_hi,
+                    np.empty(self.n_eta), lo, hi)  # fmt: skip
         return lo, hi
 
     def qp(self, x: Array, u_prev: Array) -> tuple[Array, Array, Array, Array, Array]:
@@ -271,49 +344,62 @@ class LaguerreMpc:
         lo, hi = self._bounds(x, u_prev)
         return 2.0 * self.Omega, 2.0 * self.Psi @ x, self.A_con, lo, hi
 
-    def _outside(self, u_now: Array, top: Array) -> tuple[bool, float]:
-        """Whether ``u_now`` leaves [u_min, top] by more than 1e-4 of the range, and by how much
-        it leaves it at most (input units, 0 inside)."""
-        tol = self._tol_span  # 1e-4 of max(u_max - u_min, 1e-12)
-        viol = bool((u_now < self.u_min - tol).any() or (u_now > top + tol).any())
-        return viol, float(max(0.0, (self.u_min - u_now).max(), (u_now - top).max()))
-
     def _first_move_inside(self, eta: object, u_prev: Array, top: Array) -> bool:
         """Whether the first move of a solver iterate keeps u(k) within [u_min, top]."""
         if eta is None:
             return False
-        e = np.asarray(eta, dtype=float)
-        return bool(np.all(np.isfinite(e))) and not self._outside(u_prev + self.L0 @ e, top)[0]
+        e = np.ascontiguousarray(eta, dtype=float)
+        return bool(np.all(np.isfinite(e))) and not _first_move(self.L0, e, u_prev, self.u_min, top, self._tol_span)[2]
 
     def solve(self, x: Array, u_prev: Array, u_max: Array | None = None) -> MpcSolution:
         """Optimal first move for augmented state ``x`` = [dx_m; y - r] and last input ``u_prev``.
 
         ``u_max`` replaces the upper input limit for this solve only (it must not lie below
         ``u_min``); violations are then judged against it."""
-        x = np.asarray(x, dtype=float)
-        u_prev = np.asarray(u_prev, dtype=float)
-        top = self.u_max if u_max is None else np.maximum(np.asarray(u_max, dtype=float), self.u_min)
-        qv = 2.0 * self.Psi @ x
-        lo, hi = self._bounds(x, u_prev, top)
+        x = np.ascontiguousarray(x, dtype=float)
+        u_prev = np.ascontiguousarray(u_prev, dtype=float)
+        eta, du, u_now, status, iters, dt, viol, excess = self.step(x, u_prev, u_max)
+        cost = _cost(eta, self.Omega, self.Psi, x)
+        return MpcSolution(du, u_now, eta, status, iters, dt, viol, cost, excess)
+
+    def step(
+        self, x: Array, u_prev: Array, u_max: Array | None = None
+    ) -> tuple[Array, Array, Array, str, int, float, bool, float]:
+        """:meth:`solve` without its record (the spinning controller's frame): ``(eta, du_now, u_now,
+        status, iterations, solve_time_s, constraint_violation, excess)`` as in
+        :class:`MpcSolution`; ``x`` and ``u_prev`` must be contiguous float64 arrays."""
+        if u_max is None:
+            top = self.u_max
+        else:
+            top = self._top
+            _upper_limit(np.ascontiguousarray(u_max, dtype=float), self.u_min, top)
+        qv, lo, hi = self._q, self._lo, self._hi
+        _qp_vectors(self._psi2, x, u_prev, self.u_min, top, self._n_pts, self._CA_pow, self._y_lo, self._y_hi,
+                    qv, lo, hi)  # fmt: skip
         t0 = time.perf_counter()
         if self._osqp is not None:
             if _OSQP_V1:
                 # OSQP 1.x's own solver object: OSQP.update/solve add ~60 us of Python per frame
                 # (constant lookups, a derivative cache, an info namespace) around these calls;
                 # OSQP.update's clamp of the bounds to +-OSQP_INFTY (1e30) is left out: they are
-                # input limits and output limits of at most 1e20 (an absent one), never beyond it
+                # input limits and output limits of at most 1e20 (an absent one), never beyond it.
+                # The vectors are copied into the solver's own (the buffers are reused next frame).
                 ext = self._osqp._solver
-                ext.update_data_vec(q=qv, l=lo, u=hi)
+                ext.update_data_vec(qv, lo, hi)
                 ext.solve()
-                iters = int(ext.info.iter)
-                x_sol = ext.solution.x
+                info = ext.info
+                iters = int(info.iter)
+                sol = ext.solution
+                x_sol = sol.x
                 if iters >= self.config.osqp_max_iter and not self._first_move_inside(x_sol, u_prev, top):
                     ext.solve()  # see below
-                    iters += int(ext.info.iter)
-                    x_sol = ext.solution.x
+                    info = ext.info
+                    iters += int(info.iter)
+                    sol = ext.solution
+                    x_sol = sol.x
                 dt = time.perf_counter() - t0
-                status = str(ext.info.status)
-                y_sol = ext.solution.y
+                status = str(info.status)
+                y_sol = sol.y
             else:
                 self._osqp.update(q=qv, l=lo, u=hi)
                 res = self._osqp.solve(**_NO_RAISE)
@@ -328,18 +414,15 @@ class LaguerreMpc:
                 x_sol, y_sol = res.x, res.y
             if x_sol is not None and y_sol is not None:
                 self._warm = (x_sol, y_sol)
-            eta = np.asarray(x_sol, dtype=float)
+            eta = np.ascontiguousarray(x_sol, dtype=float) if x_sol is not None else np.zeros(self.n_eta)
             if x_sol is None or not np.isfinite(eta).all():
                 eta = np.zeros(self.n_eta)
         else:
             assert self._hild is not None
             hres = self._hild.solve(qv, np.concatenate([hi, -lo]))
             dt = time.perf_counter() - t0
-            eta = hres.x
+            eta = np.ascontiguousarray(hres.x, dtype=float)
             iters = hres.iterations
             status = "solved" if hres.converged else "max_iter_reached"
-        du = self.L0 @ eta
-        u_now = u_prev + du
-        viol, excess = self._outside(u_now, top)
-        cost = float(eta @ self.Omega @ eta + 2.0 * eta @ self.Psi @ x)
-        return MpcSolution(du, u_now, eta, status, iters, dt, viol, cost, excess)
+        du, u_now, viol, excess = _first_move(self.L0, eta, u_prev, self.u_min, top, self._tol_span)
+        return eta, du, u_now, status, iters, dt, viol, excess

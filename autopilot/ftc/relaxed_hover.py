@@ -44,11 +44,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
-from ftc_common.smallmath import clamp, norm
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 Array = npt.NDArray[np.float64]
@@ -267,25 +267,28 @@ class SpinLinearModel:
     motor_tau_s: float
 
 
+@numba.njit(cache=True)
 def axis_error(d_body: Array, n_bar: Array) -> Array:
     """Reduced-attitude error [-] of the primary axis ``n_bar`` from the desired direction
-    ``d_body`` (both unit vectors, body FRD): the part of ``d_body`` normal to ``n_bar``, scaled
-    so that its length is the angle between them [rad] (the rotation vector of the shortest turn
-    of ``n_bar`` onto ``d_body``, crossed with ``n_bar``).
+    ``d_body`` (both unit 3-vectors, body FRD, float arrays): the part of ``d_body`` normal to
+    ``n_bar``, scaled so that its length is the angle between them [rad] (the rotation vector of
+    the shortest turn of ``n_bar`` onto ``d_body``, crossed with ``n_bar``); a new array.
 
     To first order it is the chord ``d_body - n_bar`` the model is linearised in; unlike the
     chord it keeps ``n_bar . nu = 0`` (the model's elimination of ``nu_z``) at any angle, and its
     length grows with the angle up to 180 deg instead of peaking at 90 deg. At 180 deg (no
-    shortest turn) it points along the first of the model's basis directions."""
-    c = clamp(float(d_body @ n_bar), -1.0, 1.0)
+    shortest turn) it points along the first of the model's basis directions (:func:`nu_basis`).
+    A kernel (numba): the dot products sum in order, as numpy's ``@`` on 3-vectors does."""
+    c = d_body[0] * n_bar[0] + d_body[1] * n_bar[1] + d_body[2] * n_bar[2]
+    c = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)  # clamp (NaN stays NaN)
     perp = d_body - c * n_bar
-    s = norm(perp)
+    s = math.sqrt(perp[0] * perp[0] + perp[1] * perp[1] + perp[2] * perp[2])
     theta = math.atan2(s, c)
     if s < 1e-9:
         if c > 0.0:
             return perp
-        t0 = nu_basis(n_bar)[:, 0]
-        return theta * t0 / float(np.linalg.norm(t0))
+        t0 = np.array([1.0, 0.0, -n_bar[0] / n_bar[2]])  # nu_basis(n_bar)[:, 0]
+        return theta * t0 / math.sqrt(t0[0] * t0[0] + t0[1] * t0[1] + t0[2] * t0[2])
     return perp * (theta / s)
 
 

@@ -32,6 +32,7 @@ import math
 from collections.abc import Generator, MutableMapping
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import numpy.typing as npt
 from scipy.linalg import expm
@@ -41,14 +42,286 @@ from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName
 from autopilot.ftc.relaxed_hover import RelaxedHoverEquilibrium, axis_error, linearise, relaxed_hover_equilibrium
 from autopilot.ftc.spinup_plan import PlannerConfig, SpinupPlan, SpinupPlanner, hover_forces, plan_state, switch_state
 from ftc_common.rotation import quat_to_dcm, quat_to_euler
-from ftc_common.smallmath import clamp, clip, norm
+from ftc_common.smallmath import clip
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
 Array = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
 
 # plans computed ahead, per process, by (model, lost rotors, settings): same inputs, same plan
 _PLAN_CACHE: dict[tuple[object, ...], SpinupPlan] = {}
 _PLAN_CACHE_MAX = 64
+
+
+def _floats3(v: Vec3) -> Vec3:
+    """As floats (a tuple with an int would compile another kernel variant)."""
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+# ---- per-frame kernels (numba) ---------------------------------------------------------------
+# The constants of the frame kernel (``SpinController._par``), by index
+_P_POS_KP, _P_POS_KI, _P_ALT_KP, _P_ALT_KD, _P_ALT_KI, _P_KD_H = 0, 1, 2, 3, 4, 5
+_P_LAND_SPEED, _P_LAND_SLOW_ALT, _P_LAND_SLOW_SPEED, _P_ACC_Z_MAX, _P_MAX_TAN, _P_MASS = 6, 7, 8, 9, 10, 11
+_P_DESCENT, _P_SPINUP_FRAC, _P_CLIMB_MAX, _P_ALT_OVER, _P_F_TOP, _P_F_SUM_CAP, _P_F_BAR_SUM = 12, 13, 14, 15, 16, 17, 18
+_N_PAR = 19
+# the frame kernel's state (``SpinController._ws``): time near the ground while landing [s],
+# touched down, spun up past ``spinup_frac``, the model state of the previous frame is set (0/1)
+_W_LANDED_S, _W_TOUCHED, _W_SPUN_UP, _W_X_PREV_SET = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def _clamp(x: float, lo: float, hi: float) -> float:
+    """:func:`ftc_common.smallmath.clamp` (NaN stays NaN)."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@numba.njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:
+    """One element of :func:`ftc_common.smallmath.clip` (``np.minimum(np.maximum(x, lo), hi)``,
+    NaN stays NaN)."""
+    x = x if (x >= lo or x != x) else lo
+    return x if (x <= hi or x != x) else hi
+
+
+@numba.njit(cache=True)
+def _model_state(xm: Array, omega: Vec3, nu: Array, omega_bar: Array, f_hat: Array, f_bar: Array, nr: int) -> None:
+    """The MPC model's state into ``xm``: body-rate deviations from the equilibrium's (p, q, and r
+    when ``nr`` is 3), the reduced attitude error ``nu`` (x, y) and the modelled rotor-force
+    deviations [N]."""
+    for i in range(nr):
+        xm[i] = omega[i] - omega_bar[i]
+    xm[nr] = nu[0]
+    xm[nr + 1] = nu[1]
+    for j in range(f_bar.size):
+        xm[nr + 2 + j] = f_hat[j] - f_bar[j]
+
+
+@numba.njit(cache=True)
+def _outer_step(
+    par: Array, int_pos: Array, pos: Vec3, vel: Vec3, sp_pos: Vec3, sp_vel: Vec3, landing: bool,
+    dt: float, tilt_scale: float, a_h_max: float, integrate: bool,
+) -> tuple[float, float, float, float]:  # fmt: skip
+    """The outer loops (see :meth:`SpinController._outer`): ``(d_x, d_y, d_z, thrust)``, the desired
+    primary-axis direction (NED unit) and the thrust along it [N]; the position integrators
+    ``int_pos`` in place. The same operations in the same order as the numpy version had them."""
+    err = np.empty(3)
+    v_ref = np.empty(3)
+    for i in range(3):
+        s = sp_pos[i]
+        if landing and i == 2:
+            s = math.nan
+        err[i] = s - pos[i] if math.isfinite(s) else 0.0
+        v_ref[i] = sp_vel[i]
+    if landing:
+        # slow down for the last metre above the home height (taken as the ground)
+        v_ref[2] = par[_P_LAND_SPEED] if -pos[2] > par[_P_LAND_SLOW_ALT] else par[_P_LAND_SLOW_SPEED]
+    kd_h = par[_P_KD_H]
+    kp = (par[_P_POS_KP], par[_P_POS_KP], par[_P_ALT_KP])
+    kd = (kd_h, kd_h, par[_P_ALT_KD])
+    ki = (par[_P_POS_KI], par[_P_POS_KI], par[_P_ALT_KI])
+    # integrate only while not saturated far away (and not while a planned spin-up is flown)
+    if integrate:
+        for i in range(3):
+            int_pos[i] += _clip(err[i], -1.0, 1.0) * dt
+    if landing:
+        # keep the thrust bias learned in the hover (model error) and integrate the sink-rate
+        # error instead of the (undefined) altitude error: a PI velocity loop
+        int_pos[2] += _clamp(v_ref[2] - vel[2], -1.0, 1.0) * dt
+    for i in range(3):
+        int_pos[i] = _clip(int_pos[i], -2.0, 2.0)
+    acc = np.empty(3)
+    for i in range(3):
+        acc[i] = kp[i] * err[i] + kd[i] * (v_ref[i] - vel[i]) + ki[i] * int_pos[i]
+    if landing:
+        acc[2] = par[_P_ALT_KD] * (v_ref[2] - vel[2]) + ki[2] * int_pos[2]
+    ah0 = acc[0] * tilt_scale
+    ah1 = acc[1] * tilt_scale
+    nh = math.sqrt(ah0 * ah0 + ah1 * ah1)
+    if nh > a_h_max:
+        r = a_h_max / nh
+        ah0 = ah0 * r
+        ah1 = ah1 * r
+    az = _clamp(acc[2], -par[_P_ACC_Z_MAX], par[_P_ACC_Z_MAX])
+    mass = par[_P_MASS]
+    f0, f1, f2 = mass * ah0, mass * ah1, mass * (az - GRAVITY_M_S2)  # thrust force needed (NED)
+    if par[_P_DESCENT] != 0.0:
+        f0, f1, f2 = 0.0, 0.0, -1.0
+    up = -f2
+    horiz = math.hypot(f0, f1)
+    max_tan = par[_P_MAX_TAN]
+    if up < 1e-6:
+        up = 1e-6
+    if horiz > max_tan * up:
+        f0 *= max_tan * up / horiz
+        f1 *= max_tan * up / horiz
+    n = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    d0, d1, d2 = f0 / n, f1 / n, f2 / n
+    den = -d2
+    if den < 1e-3:
+        den = 1e-3
+    return d0, d1, d2, mass * (GRAVITY_M_S2 - az) / den
+
+
+@numba.njit(cache=True)
+def _frame_step(
+    par: Array, ws: Array, int_pos: Array, f_hat: Array, f_bar: Array, n_bar: Array, omega_bar: Array,
+    sched: Array, x_prev: Array, x_aug: Array, R: Array, quat: Quat, omega: Vec3, pos: Vec3, vel: Vec3,
+    sp_pos: Vec3, sp_vel: Vec3, landing: bool, dt: float, tilt_scale: float, a_h_max: float,
+    integrate: bool, r_in_state: bool,
+) -> tuple[float, float, float, float, float, float, float, bool, int]:  # fmt: skip
+    """What :meth:`SpinController.update` computes before the QP, in one call: the outer loops,
+    the attitude ``R`` (body -> NED, written into ``R``), the axis error ``nu``, the summed-force set
+    point (spin-up boost, cap), the touchdown check, the MPC's augmented state (written into
+    ``x_aug``; ``x_prev`` kept for the next frame) and the scheduled model's index. Returns
+    ``(d_x, d_y, d_z, axis_error_deg, nu_x, nu_y, f_sum_des, landed, active)``. The state in ``ws``
+    (see ``_W_*``), ``int_pos`` updated in place; landed: nothing after the touchdown check."""
+    d0, d1, d2, thrust_along = _outer_step(
+        par, int_pos, pos, vel, sp_pos, sp_vel, landing, dt, tilt_scale, a_h_max, integrate
+    )
+    w, x, y, z = quat
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - w * z)
+    R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y)
+    R[2, 1] = 2 * (y * z + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
+    d_body = np.empty(3)
+    for i in range(3):  # R^T d, summed in order (as numpy's R.T @ d)
+        d_body[i] = R[0, i] * d0 + R[1, i] * d1 + R[2, i] * d2
+    nu = axis_error(d_body, n_bar)
+    # total rotor force wanted: the thrust along n_bar divided by its projection
+    den = -n_bar[2]
+    if den < 1e-3:
+        den = 1e-3
+    f_sum_des = thrust_along / den
+    # tilt compensation: only the part of the thrust along d lifts while the axis is off
+    n_world = np.dot(R, n_bar)  # BLAS, as numpy's R @ n_bar
+    nd = n_world[0] * d0 + n_world[1] * d1 + n_world[2] * d2
+    err_deg = math.degrees(math.acos(_clamp(nd, -1.0, 1.0)))
+    f_sum_des /= _clamp(nd, 0.5, 1.0)
+    if par[_P_DESCENT] != 0.0:
+        f_sum_des = par[_P_F_BAR_SUM]
+    else:
+        # spin-up boost (SpinController._spinup_thrust), then never more than the rotors can give:
+        # a set point above it only makes the thrust error outweigh the axis error in the QP
+        sf = par[_P_SPINUP_FRAC]
+        if sf > 0.0 and abs(omega_bar[2]) >= 1e-6:
+            if abs(omega[2] / omega_bar[2]) >= sf:
+                ws[_W_SPUN_UP] = 1.0
+            if ws[_W_SPUN_UP] == 0.0:
+                climb = -vel[2]
+                over = sp_pos[2] - pos[2] if math.isfinite(sp_pos[2]) else 0.0
+                if not (climb > par[_P_CLIMB_MAX] or over > par[_P_ALT_OVER]):
+                    f_top = par[_P_F_TOP]
+                    if f_top > f_sum_des:
+                        f_sum_des = f_top
+        cap = par[_P_F_SUM_CAP]
+        if cap < f_sum_des:
+            f_sum_des = cap
+    if landing and ws[_W_TOUCHED] == 0.0:
+        # touchdown: no longer sinking although the descent is commanded, for 0.1 s, within
+        # 0.5 m of the home height
+        near = abs(vel[2]) < 0.05 and pos[2] > -0.5
+        ws[_W_LANDED_S] = ws[_W_LANDED_S] + dt if near else 0.0
+        ws[_W_TOUCHED] = 1.0 if ws[_W_LANDED_S] > 0.1 else 0.0
+    if landing and ws[_W_TOUCHED] != 0.0:
+        return d0, d1, d2, err_deg, float(nu[0]), float(nu[1]), f_sum_des, True, 0
+    # the MPC model's state: body-rate deviations from the equilibrium's, the reduced attitude
+    # error (x, y) and the modelled rotor-force deviations [N]; then the augmented state
+    nr = 3 if r_in_state else 2
+    m = f_bar.size
+    nx = nr + 2 + m
+    xm = np.empty(nx)
+    _model_state(xm, omega, nu, omega_bar, f_hat, f_bar, nr)
+    if ws[_W_X_PREV_SET] == 0.0:
+        x_prev[:] = xm
+        ws[_W_X_PREV_SET] = 1.0
+    df_sum = 0.0
+    for j in range(m):  # numpy's sum of a few: from 0, in order
+        df_sum += xm[nr + 2 + j]
+    for i in range(nx):
+        x_aug[i] = xm[i] - x_prev[i]
+    x_aug[nx] = nu[0]
+    x_aug[nx + 1] = nu[1]
+    x_aug[nx + 2] = df_sum - (f_sum_des - par[_P_F_BAR_SUM])
+    x_prev[:] = xm
+    # the first of the nearest scheduled spin fractions
+    frac = abs(omega[2] / omega_bar[2]) if abs(omega_bar[2]) > 1e-6 else 1.0
+    active = 0
+    best = abs(frac - sched[0])
+    for i in range(1, sched.size):
+        k = abs(frac - sched[i])
+        if k < best:
+            best = k
+            active = i
+    return d0, d1, d2, err_deg, float(nu[0]), float(nu[1]), f_sum_des, False, active
+
+
+@numba.njit(cache=True)
+def _force_model(f_hat: Array, f_cmd: Array, alpha: float) -> None:
+    """Motor-lag model of the delivered forces, in place: ``f_hat += alpha (f_cmd - f_hat)``
+    (first order, exact discretisation: ``alpha = 1 - exp(-dt / tau)``)."""
+    for j in range(f_hat.size):
+        f_hat[j] = f_hat[j] + alpha * (f_cmd[j] - f_hat[j])
+
+
+@numba.njit(cache=True)
+def _rotor_commands(
+    f_cmd: Array, controlled: IntArray, failed: IntArray, b: float, w_min: float, w_max: float,
+    forces: Array, speeds: Array,
+) -> bool:  # fmt: skip
+    """Forces [N] and speed commands [rad/s] of every rotor (the failed ones 0) from the
+    controlled rotors' forces ``f_cmd``, into ``forces``/``speeds``; True when a controlled
+    rotor's speed leaves [w_min, w_max] by more than 1e-6 of w_max."""
+    forces[:] = 0.0
+    for k in range(controlled.size):
+        forces[controlled[k]] = f_cmd[k]
+    for i in range(forces.size):
+        f = forces[i]
+        speeds[i] = math.sqrt((f if (f >= 0.0 or f != f) else 0.0) / b)
+    for k in range(failed.size):
+        speeds[failed[k]] = 0.0
+    tol = 1e-6 * w_max
+    viol = False
+    for k in range(controlled.size):
+        w = speeds[controlled[k]]
+        if w > w_max + tol or w < w_min - tol:
+            viol = True
+    return viol
+
+
+@numba.njit(cache=True)
+def _command_step(
+    u_now: Array, u_min: Array, u_hi: Array, u_prev: Array, f_bar: Array, f_hat: Array, alpha: float,
+    controlled: IntArray, failed: IntArray, b: float, w_min: float, w_max: float, forces: Array, speeds: Array,
+) -> bool:  # fmt: skip
+    """After the QP: the move ``u_now`` clipped into [u_min, u_hi] (the last one kept if not
+    finite) becomes ``u_prev``; the commanded forces ``f_bar + u`` advance the force model
+    ``f_hat`` and give the rotors' forces and speeds (:func:`_rotor_commands`, its return)."""
+    m = u_now.size
+    u = np.empty(m)
+    finite = True
+    for j in range(m):
+        x = u_now[j]
+        lo, hi = u_min[j], u_hi[j]
+        x = x if (x >= lo or x != x) else lo  # np.clip: maximum, then minimum (NaN stays)
+        x = x if (x <= hi or x != x) else hi
+        u[j] = x
+        finite = finite and math.isfinite(x)
+    if finite:
+        u_prev[:] = u
+    f_cmd = f_bar + u_prev
+    _force_model(f_hat, f_cmd, alpha)
+    return _rotor_commands(f_cmd, controlled, failed, b, w_min, w_max, forces, speeds)
 
 
 @dataclass(frozen=True)
@@ -170,6 +443,28 @@ class SpinOutput:
     qp_excess_n: float = field(default=0.0)
     thrust_sp_n: float = field(default=0.0)
 
+    @classmethod
+    def of(
+        cls, speed_cmd_rad_s: tuple[float, ...], forces_n: tuple[float, ...], n_des_world: tuple[float, float, float],
+        solve_time_s: float, qp_status: str, constraint_violation: bool, mode: str, axis_error_deg: float,
+        qp_excess_n: float, thrust_sp_n: float,
+    ) -> SpinOutput:  # fmt: skip
+        """The record the constructor makes, without the frozen ``__init__``'s ten
+        ``object.__setattr__`` calls (~2 us; the spinning frame builds one)."""
+        r = object.__new__(cls)
+        d = r.__dict__
+        d["speed_cmd_rad_s"] = speed_cmd_rad_s
+        d["forces_n"] = forces_n
+        d["n_des_world"] = n_des_world
+        d["solve_time_s"] = solve_time_s
+        d["qp_status"] = qp_status
+        d["constraint_violation"] = constraint_violation
+        d["mode"] = mode
+        d["axis_error_deg"] = axis_error_deg
+        d["qp_excess_n"] = qp_excess_n
+        d["thrust_sp_n"] = thrust_sp_n
+        return r
+
 
 class SpinController:
     """Relaxed-hover controller for a vehicle that lost ``failed`` (0-based) rotors."""
@@ -218,11 +513,7 @@ class SpinController:
         self._tau_m = lin.motor_tau_s
         self._f_hat = f_bar.copy()  # motor-lag model of the actual forces [N]
         self._u_prev = np.zeros(m)  # last commanded force deviation [N]
-        self._x_prev: Array | None = None
         self._int_pos = np.zeros(3)
-        self._landed_s = 0.0
-        self._spun_up = False
-        self._touched_down = False
         self._mode = "mpc" if eq.feasible else "descent"
         # little thrust margin (e.g. iris): a softer spin-up boost and horizontal loop, decided once
         low_tw = eq.thrust_to_weight < config.spinup_low_tw
@@ -248,6 +539,43 @@ class SpinController:
         self._plan_heading = 0.0
         self._tilt_scale = 1.0
         self._a_h_max = min(config.acc_h_max_m_s2, config.low_tw_acc_h_max_m_s2) if low_tw else config.acc_h_max_m_s2
+        # the frame kernel's constants and workspaces (:func:`_frame_step`)
+        par = np.zeros(_N_PAR)
+        par[[_P_POS_KP, _P_POS_KI, _P_ALT_KP, _P_ALT_KD, _P_ALT_KI, _P_KD_H]] = (
+            config.pos_kp, config.pos_ki, config.alt_kp, config.alt_kd, config.alt_ki, self._kd_h,
+        )  # fmt: skip
+        par[[_P_LAND_SPEED, _P_LAND_SLOW_ALT, _P_LAND_SLOW_SPEED, _P_ACC_Z_MAX]] = (
+            config.land_speed_m_s, config.land_slow_alt_m, config.land_slow_speed_m_s, config.acc_z_max_m_s2,
+        )  # fmt: skip
+        par[_P_MAX_TAN] = math.tan(math.radians(config.tilt_limit_deg))
+        par[_P_MASS] = model.mass_kg
+        par[_P_DESCENT] = 1.0 if self._mode == "descent" else 0.0
+        par[_P_SPINUP_FRAC] = config.spinup_frac
+        par[_P_CLIMB_MAX] = config.spinup_climb_max_m_s
+        par[_P_ALT_OVER] = config.spinup_alt_over_m
+        par[_P_F_TOP] = self._boost_frac * eq.thrust_available_n
+        par[_P_F_SUM_CAP] = self._f_sum_cap
+        par[_P_F_BAR_SUM] = float(np.sum(f_bar))
+        self._par = par
+        self._ws = np.zeros(4)  # see _W_*
+        nx = (3 if self._r_in_state else 2) + 2 + m
+        self._x_prev = np.zeros(nx)  # the model state of the previous frame (set: _ws[_W_X_PREV_SET])
+        self._x_aug = np.zeros(nx + 3)
+        self._R = np.eye(3)
+        self._sched_arr = np.array(self._sched, dtype=float)
+        self._ctrl_idx = np.array(self.controlled, dtype=np.int64)
+        self._failed_idx = np.array(self.failed, dtype=np.int64)
+        self._forces = np.zeros(model.n_rotors)
+        self._speeds = np.zeros(model.n_rotors)
+        self._sp_last: PositionSetpoint | None = None
+        self._sp_f: tuple[Vec3, Vec3] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        # the upper force-deviation limits while the spin is slow (:meth:`_spinup_u_max`)
+        self._u_top_slow: Array | None = None
+        if self._opposite is not None and config.spinup_opp_frac > 0.0 and abs(self._omega_bar[2]) >= 1e-6:
+            top = self._u_max.copy()
+            j = self._opposite
+            top[j] = min(top[j], model.rotor_force_min_n + config.spinup_opp_margin_n - self._f_bar[j])
+            self._u_top_slow = top
 
     def _discrete(self, A: Array, B: Array, m: int) -> tuple[Array, Array, Array]:
         if not self._r_in_state:
@@ -269,126 +597,85 @@ class SpinController:
 
     # ---- outer loops ------------------------------------------------------------------------
     def _outer(self, st: FlightState, sp: PositionSetpoint, dt: float) -> tuple[Array, float]:
-        """Desired primary-axis direction d (NED unit) and thrust along it [N]."""
+        """Desired primary-axis direction d (NED unit) and thrust along it [N] (the position
+        integrators advance by ``dt``): altitude -> thrust, horizontal position -> tilt of d
+        towards the desired acceleration (at most ``tilt_limit_deg``), landing: the sink rate
+        (:func:`_outer_step`, which :meth:`update` calls inside its frame kernel)."""
         c = self.config
-        pos = np.array(st.pos_ned_m)
-        vel = np.array(st.vel_ned_m_s)
-        sp_pos = np.array(sp.pos_ned_m, dtype=float)
-        v_ref = np.array(sp.vel_ff_ned_m_s, dtype=float)
-        if sp.landing:
-            sp_pos[2] = math.nan
-            # slow down for the last metre above the home height (taken as the ground)
-            v_ref[2] = c.land_speed_m_s if -pos[2] > c.land_slow_alt_m else c.land_slow_speed_m_s
-        err = np.where(np.isfinite(sp_pos), sp_pos - pos, 0.0)
-        kp = np.array([c.pos_kp, c.pos_kp, c.alt_kp])
-        kd = np.array([self._kd_h, self._kd_h, c.alt_kd])
-        ki = np.array([c.pos_ki, c.pos_ki, c.alt_ki])
-        # integrate only while not saturated far away (and not while a planned spin-up is flown)
-        if not self._flying_plan():
-            self._int_pos += clip(err, -1.0, 1.0) * dt
-        if sp.landing:
-            # keep the thrust bias learned in the hover (model error) and integrate the sink-rate
-            # error instead of the (undefined) altitude error: a PI velocity loop
-            self._int_pos[2] += clamp(v_ref[2] - vel[2], -1.0, 1.0) * dt
-        self._int_pos = clip(self._int_pos, -2.0, 2.0)
-        if sp.landing:
-            kpz_vel = c.alt_kd  # velocity loop gain when only z velocity is controlled
-            acc = kp * err + kd * (v_ref - vel) + ki * self._int_pos
-            acc[2] = kpz_vel * (v_ref[2] - vel[2]) + ki[2] * self._int_pos[2]
-        else:
-            acc = kp * err + kd * (v_ref - vel) + ki * self._int_pos
-        ah = acc[:2] * self._tilt_scale
-        nh = norm(ah)
         a_h_max = self._a_h_max
         if self.spinup_plan is not None and self._plan_k < self.spinup_plan.frames + c.plan_post_s / c.dt_s:
             a_h_max = min(a_h_max, c.plan_post_acc_h_m_s2)
-        if nh > a_h_max:
-            ah = ah * (a_h_max / nh)
-        az = clamp(acc[2], -c.acc_z_max_m_s2, c.acc_z_max_m_s2)
-        f = self.model.mass_kg * np.array([ah[0], ah[1], az - GRAVITY_M_S2])  # thrust force needed (NED)
-        if self._mode == "descent":
-            f = np.array([0.0, 0.0, -1.0])
-        up = -f[2]
-        horiz = math.hypot(f[0], f[1])
-        max_tan = math.tan(math.radians(c.tilt_limit_deg))
-        if up < 1e-6:
-            up = 1e-6
-        if horiz > max_tan * up:
-            f[0] *= max_tan * up / horiz
-            f[1] *= max_tan * up / horiz
-        d = f / norm(f)
-        thrust_along = self.model.mass_kg * (GRAVITY_M_S2 - az) / max(-d[2], 1e-3)
-        return d, thrust_along
+        sp_pos, sp_vel = self._setpoint_floats(sp)
+        d0, d1, d2, thrust = _outer_step(
+            self._par, self._int_pos, _floats3(st.pos_ned_m), _floats3(st.vel_ned_m_s), sp_pos, sp_vel,
+            bool(sp.landing), float(dt), self._tilt_scale, a_h_max, not self._flying_plan(),
+        )  # fmt: skip
+        return np.array([d0, d1, d2]), thrust
+
+    def _setpoint_floats(self, sp: PositionSetpoint) -> tuple[Vec3, Vec3]:
+        """The set point's position and velocity feed-forward as floats for the kernels (one given
+        in integers would compile another variant), kept while the same record comes again."""
+        if sp is not self._sp_last:
+            self._sp_f = (_floats3(sp.pos_ned_m), _floats3(sp.vel_ff_ned_m_s))
+            self._sp_last = sp
+        return self._sp_f
 
     # ---- main step --------------------------------------------------------------------------
     def update(self, state: FlightState, sp: PositionSetpoint, dt_s: float) -> SpinOutput:
         """One control step with the estimated ``state`` and setpoint ``sp``; ``dt_s`` [s] since
-        the last call (the MPC model assumes ``config.dt_s``)."""
+        the last call (the MPC model assumes ``config.dt_s``).
+
+        Before the QP one kernel call (:func:`_frame_step`: outer loops, axis error, thrust set
+        point, touchdown, the MPC's state), after it another (:func:`_command_step`: the move
+        clipped, the force model, the rotor commands)."""
         dt = max(float(dt_s), 1e-4)
         if not self._plan_tried:
             self.plan_spinup(state)
         self._set_tilt_scale()
-        d, thrust_along = self._outer(state, sp, dt)
-        R = quat_to_dcm(np.array(state.quat_wxyz))
-        d_body = R.T @ d
-        nu = axis_error(d_body, self._n_bar)
-        omega = np.array(state.omega_frd_rad_s)
-        # total rotor force wanted: the thrust along n_bar divided by its projection
-        f_sum_des = thrust_along / max(-self._n_bar[2], 1e-3)
-        # tilt compensation: only the part of the thrust along d lifts while the axis is off
-        cos_err = clamp((R @ self._n_bar) @ d, 0.5, 1.0)
-        f_sum_des /= cos_err
-        if self._mode == "descent":
-            f_sum_des = float(np.sum(self._f_bar))
-        else:
-            # never ask for more than the rotors can give: a set point above it only makes the
-            # thrust error outweigh the axis error in the QP (all rotors at their limit, no torque)
-            f_sum_des = min(self._spinup_thrust(state, sp, f_sum_des), self._f_sum_cap)
-        if sp.landing and not self._touched_down:
-            # touchdown: no longer sinking although the descent is commanded, for 0.1 s, within
-            # 0.5 m of the home height
-            near = abs(state.vel_ned_m_s[2]) < 0.05 and state.pos_ned_m[2] > -0.5
-            self._landed_s = self._landed_s + dt if near else 0.0
-            self._touched_down = self._landed_s > 0.1
-        if sp.landing and self._touched_down:
+        c = self.config
+        plan = self.spinup_plan
+        a_h_max = self._a_h_max
+        if plan is not None and self._plan_k < plan.frames + c.plan_post_s / c.dt_s:
+            a_h_max = min(a_h_max, c.plan_post_acc_h_m_s2)
+        flying = plan is not None and self._plan_k < plan.frames
+        sp_pos, sp_vel = self._setpoint_floats(sp)
+        omega = _floats3(state.omega_frd_rad_s)
+        q = state.quat_wxyz
+        d0, d1, d2, err_deg, nu0, nu1, f_sum_des, landed, active = _frame_step(
+            self._par, self._ws, self._int_pos, self._f_hat, self._f_bar, self._n_bar, self._omega_bar,
+            self._sched_arr, self._x_prev, self._x_aug, self._R,
+            (float(q[0]), float(q[1]), float(q[2]), float(q[3])), omega, _floats3(state.pos_ned_m),
+            _floats3(state.vel_ned_m_s), sp_pos, sp_vel, bool(sp.landing), dt, self._tilt_scale, a_h_max,
+            not flying, self._r_in_state,
+        )  # fmt: skip
+        d = (d0, d1, d2)
+        if landed:
             return self._landed_output(d)
-        xm = self._model_state(omega, nu)
-        df = xm[-len(self._f_bar) :]
-        if self._x_prev is None:
-            self._x_prev = xm.copy()
-        y_err = np.array([nu[0], nu[1], float(df.sum()) - (f_sum_des - float(self._f_bar.sum()))])
-        x_aug = np.concatenate([xm - self._x_prev, y_err])
-        self._x_prev = xm
-        frac = abs(float(omega[2]) / self._omega_bar[2]) if abs(self._omega_bar[2]) > 1e-6 else 1.0
-        sched = self._sched  # the first of the nearest scheduled spin fractions (as np.argmin)
-        self._active = min(range(len(sched)), key=lambda i: abs(frac - sched[i]))
-        self.mpc = self._mpcs[self._active]
-        if self._flying_plan():
-            f_cmd = self._plan_command(state, R)
+        self._active = active
+        self.mpc = self._mpcs[active]
+        alpha = 1.0 - math.exp(-dt / self._tau_m)
+        if flying:
+            f_cmd = self._plan_command(state, self._R)
             self._plan_k += 1
             self._u_prev = f_cmd - self._f_bar
-            self._advance_force_model(f_cmd, dt)
+            _force_model(self._f_hat, f_cmd, alpha)
             assert self._planner is not None
             self._f_trk = self._planner.motor(self._f_trk, f_cmd, dt)
-            return self._output(f_cmd, d, 0.0, "plan", False, nu, R, 0.0, f_sum_des)
-        if self.spinup_plan is not None:
+            viol = _rotor_commands(
+                f_cmd, self._ctrl_idx, self._failed_idx, self.model.thrust_coeff_n_s2,
+                self.model.rotor_speed_min_rad_s, self.model.rotor_speed_max_rad_s, self._forces, self._speeds,
+            )  # fmt: skip
+            return self._output(d, 0.0, "plan", viol, err_deg, 0.0, f_sum_des)
+        if plan is not None:
             self._plan_k += 1  # counts the post-plan frames (tilt ramp, acceleration limit)
         u_top = self._spinup_u_max(omega)  # None: the MPC's own limits
-        sol = self.mpc.solve(x_aug, self._u_prev, u_top)
-        u = clip(sol.u_now, self._u_min, self._u_max if u_top is None else u_top)
-        if not np.isfinite(u).all():
-            u = self._u_prev.copy()
-        self._u_prev = u
-        f_cmd = self._f_bar + u
-        self._advance_force_model(f_cmd, dt)
-        return self._output(
-            f_cmd, d, sol.solve_time_s, sol.status, sol.constraint_violation, nu, R, sol.excess, f_sum_des
-        )
-
-    def _advance_force_model(self, f_cmd: Array, dt: float) -> None:
-        """Motor-lag model of the delivered forces (first order, exact discretisation)."""
-        alpha = 1.0 - math.exp(-dt / self._tau_m)
-        self._f_hat = self._f_hat + alpha * (f_cmd - self._f_hat)
+        _, _, u_now, status, _, solve_s, viol, excess = self.mpc.step(self._x_aug, self._u_prev, u_top)
+        viol_w = _command_step(
+            u_now, self._u_min, self._u_max if u_top is None else u_top, self._u_prev, self._f_bar, self._f_hat,
+            alpha, self._ctrl_idx, self._failed_idx, self.model.thrust_coeff_n_s2,
+            self.model.rotor_speed_min_rad_s, self.model.rotor_speed_max_rad_s, self._forces, self._speeds,
+        )  # fmt: skip
+        return self._output(d, solve_s, status, viol or viol_w, err_deg, excess, f_sum_des)
 
     # ---- planned spin-up ----------------------------------------------------------------------
     def _plan_key(self) -> tuple[object, ...]:
@@ -528,29 +815,17 @@ class SpinController:
             f = p.forces_n[k].copy()
         return clip(f, self.model.rotor_force_min_n, self.model.rotor_force_max_n)
 
-    def _spinup_u_max(self, omega: Array) -> Array | None:
+    def _spinup_u_max(self, omega: Vec3) -> Array | None:
         """Upper force-deviation limits [N] for this step (None: the usual ones): while the spin is below
         ``spinup_opp_frac`` of the equilibrium rate, the rotor opposite the lost one (same spin
         direction) may give at most its idle force plus ``spinup_opp_margin_n``. Its torque
         then opposes the spin-up least (the fastest spin-up, as the trajectory optimiser's
         does), and the pitch torque it would add while the spin cannot balance it yet stays
-        small."""
-        c = self.config
-        if self._opposite is None or c.spinup_opp_frac <= 0.0 or abs(self._omega_bar[2]) < 1e-6:
+        small. (The limits are made once, at construction; not to be modified.)"""
+        top = self._u_top_slow
+        if top is None or abs(float(omega[2]) / self._omega_bar[2]) >= self.config.spinup_opp_frac:
             return None
-        if abs(float(omega[2]) / self._omega_bar[2]) >= c.spinup_opp_frac:
-            return None
-        top = self._u_max.copy()
-        j = self._opposite
-        top[j] = min(top[j], self.model.rotor_force_min_n + c.spinup_opp_margin_n - self._f_bar[j])
         return top
-
-    def _model_state(self, omega: Array, nu: Array) -> Array:
-        """The MPC model's state: body-rate deviations from the equilibrium's, the reduced
-        attitude error ``nu`` (x, y) and the modelled rotor-force deviations [N]."""
-        dw = omega - self._omega_bar
-        rates = dw if self._r_in_state else dw[:2]  # (p, q[, r]) deviations
-        return np.concatenate([rates, nu[:2], self._f_hat - self._f_bar])
 
     @property
     def modelled_forces_n(self) -> tuple[float, ...]:
@@ -568,72 +843,23 @@ class SpinController:
         self._f_hat = np.clip(self.model.thrust_coeff_n_s2 * w**2, lo, hi)
         self._u_prev = self._f_hat - self._f_bar
         d, _ = self._outer(state, sp, 0.0)
-        R = quat_to_dcm(np.array(state.quat_wxyz))
-        self._x_prev = self._model_state(np.array(state.omega_frd_rad_s), axis_error(R.T @ d, self._n_bar))
-
-    def _spinup_thrust(self, st: FlightState, sp: PositionSetpoint, f_sum_des: float) -> float:
-        """Transition right after the loss: while the spin is still below ``spinup_frac`` of
-        the equilibrium rate, ask for at least ``spinup_thrust_frac`` of the remaining rotors'
-        maximum summed force [N]. The yaw torque that spins the vehicle up grows with the
-        collective, so the window of slow spin, in which the opposite rotor's unbalanced torque
-        cannot be held and the axis tumbles, is passed sooner; the surplus thrust also stops the
-        fall. Not while climbing faster than ``spinup_climb_max_m_s`` or above the set point by
-        more than ``spinup_alt_over_m``."""
-        c = self.config
-        if c.spinup_frac <= 0.0 or abs(self._omega_bar[2]) < 1e-6:
-            return f_sum_des
-        frac = abs(float(st.omega_frd_rad_s[2]) / self._omega_bar[2])
-        if frac >= c.spinup_frac:
-            self._spun_up = True
-        if self._spun_up:
-            return f_sum_des
-        climb = -float(st.vel_ned_m_s[2])
-        over = float(sp.pos_ned_m[2]) - float(st.pos_ned_m[2]) if math.isfinite(sp.pos_ned_m[2]) else 0.0
-        if climb > c.spinup_climb_max_m_s or over > c.spinup_alt_over_m:
-            return f_sum_des
-        # with little thrust margin saturating every rotor would leave no differential authority
-        # for the axis during the long spin-up, so some is kept back (``_boost_frac``)
-        f_top = self._boost_frac * self.equilibrium.thrust_available_n
-        return max(f_sum_des, f_top)
+        R = quat_to_dcm(np.array(state.quat_wxyz, dtype=float))
+        nr = 3 if self._r_in_state else 2
+        _model_state(self._x_prev, _floats3(state.omega_frd_rad_s), axis_error(R.T @ d, self._n_bar),
+                     self._omega_bar, self._f_hat, self._f_bar, nr)  # fmt: skip
+        self._ws[_W_X_PREV_SET] = 1.0
 
     def _output(
-        self,
-        f_cmd: Array,
-        d: Array,
-        solve_s: float,
-        status: str,
-        viol: bool,
-        nu: Array,
-        R: Array,
-        excess_n: float,
-        thrust_sp_n: float,
+        self, d: Vec3, solve_s: float, status: str, viol: bool, err_deg: float, excess_n: float, thrust_sp_n: float
     ) -> SpinOutput:
-        v = self.model
-        forces = np.zeros(v.n_rotors)
-        forces[list(self.controlled)] = f_cmd
-        speeds = np.sqrt(np.maximum(forces, 0.0) / v.thrust_coeff_n_s2)
-        speeds[list(self.failed)] = 0.0
-        tol = 1e-6 * v.rotor_speed_max_rad_s
-        ctrl = speeds[list(self.controlled)]
-        viol = viol or bool(
-            (ctrl > v.rotor_speed_max_rad_s + tol).any() or (ctrl < v.rotor_speed_min_rad_s - tol).any()
-        )
-        n_world = R @ self._n_bar
-        err = math.degrees(math.acos(clamp(n_world @ d, -1.0, 1.0)))
-        return SpinOutput(
-            speed_cmd_rad_s=tuple(speeds.tolist()),
-            forces_n=tuple(forces.tolist()),
-            n_des_world=(float(d[0]), float(d[1]), float(d[2])),
-            solve_time_s=solve_s,
-            qp_status=status,
-            constraint_violation=viol,
-            mode=self._mode,
-            axis_error_deg=err,
-            qp_excess_n=excess_n,
-            thrust_sp_n=float(thrust_sp_n),
-        )
+        """The frame's record, from the rotor forces and speeds :func:`_rotor_commands` left in
+        the controller's buffers."""
+        return SpinOutput.of(
+            tuple(self._speeds.tolist()), tuple(self._forces.tolist()), d, solve_s, status, viol, self._mode,
+            err_deg, excess_n, float(thrust_sp_n),
+        )  # fmt: skip
 
-    def _landed_output(self, d: Array) -> SpinOutput:
+    def _landed_output(self, d: Vec3) -> SpinOutput:
         v = self.model
         speeds = np.zeros(v.n_rotors)
         speeds[list(self.controlled)] = v.rotor_speed_min_rad_s
@@ -641,7 +867,7 @@ class SpinController:
         return SpinOutput(
             tuple(float(s) for s in speeds),
             tuple(float(f) for f in forces),
-            (float(d[0]), float(d[1]), float(d[2])),
+            d,
             0.0,
             "landed",
             False,
