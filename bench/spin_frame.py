@@ -7,8 +7,9 @@
    s). The same for two opposing rotors (1 and 3).
 2. The spinning frame split by part: the same complete-loss flight once more with
    ``time.thread_time`` around the autopilot's ``on_frame``, ``SpinController.update`` and
-   ``LaguerreMpc.step`` (``solve`` where there is no ``step``) of every MPC frame (a QP solved; planned spin-up frames are counted
-   apart), and the QP solver's own time (``SpinOutput.solve_time_s``: OSQP's update and solve).
+   ``LaguerreMpc.step`` (``solve`` where there is no ``step``) of every MPC frame (a QP solved;
+   planned spin-up frames are counted apart), and the QP solver's own time
+   (``SpinOutput.solve_time_s``: OSQP's update and solve).
    Each figure includes ~1 us of timer per call; the figures depend on the machine's load.
 3. ``--trace-out F`` / ``--trace-in F``: the two flights recorded frame by frame (simulator state,
    speed commands, the autopilot's extra telemetry) and compared with a stored recording
@@ -78,11 +79,11 @@ class _Recorder:
             rec.cmd.append((*ap.speed_cmd, *ap.controls, ap.wrench.thrust_n, *ap.wrench.torque_n_m))
             rec.extra.append((ap.extra.get("AXIS_ERR_DEG", np.nan), float("MPC_SOLVE_US" in ap.extra)))
 
-        InProcessPair.step = step  # type: ignore[method-assign]
+        setattr(InProcessPair, "step", step)  # noqa: B010
         return self
 
     def __exit__(self, *exc: object) -> None:
-        InProcessPair.step = self._orig  # type: ignore[method-assign]
+        setattr(InProcessPair, "step", self._orig)  # noqa: B010
 
 
 class _Split:
