@@ -7,9 +7,9 @@
    s). The same for two opposing rotors (1 and 3).
 2. The spinning frame split by part: the same complete-loss flight once more with
    ``time.thread_time`` around the autopilot's ``on_frame``, ``SpinController.update`` and
-   ``LaguerreMpc.step`` (``solve`` where there is no ``step``) of every MPC frame (a QP solved;
-   planned spin-up frames are counted apart), and the QP solver's own time
-   (``SpinOutput.solve_time_s``: OSQP's update and solve).
+   ``LaguerreMpc.qp_solve`` (the OSQP calls; ``solve``, the whole MPC step, where there is no
+   ``qp_solve``) of every MPC frame (a QP solved; planned spin-up frames are counted apart), and
+   the QP solver's own time (``SpinOutput.solve_time_s``: OSQP's update and solve, wall time).
    Each figure includes ~1 us of timer per call; the figures depend on the machine's load.
 3. ``--trace-out F`` / ``--trace-in F``: the two flights recorded frame by frame (simulator state,
    speed commands, the autopilot's extra telemetry) and compared with a stored recording
@@ -93,12 +93,15 @@ class _Split:
 
     def __init__(self) -> None:
         self.rows: list[tuple[str, float, float, float, float]] = []
+        self.entry = "solve"
         self._cur: dict[str, Any] = {}
         self._saved: list[tuple[type, str, Any]] = []
 
     def __enter__(self) -> _Split:
-        # the MPC's per-frame entry: LaguerreMpc.step (solve() without its record), else solve
-        mpc_entry = "step" if hasattr(LaguerreMpc, "step") else "solve"
+        # the MPC's per-frame entry: LaguerreMpc.qp_solve (the OSQP calls alone; the QP's vectors
+        # and first move are in the spin controller's kernels), else solve (the whole MPC step)
+        mpc_entry = "qp_solve" if hasattr(LaguerreMpc, "qp_solve") else "solve"
+        self.entry = mpc_entry
         on_frame, update, solve = Autopilot.on_frame, SpinController.update, getattr(LaguerreMpc, mpc_entry)
         self._saved = [(Autopilot, "on_frame", on_frame), (SpinController, "update", update),
                        (LaguerreMpc, mpc_entry, solve)]  # fmt: skip
@@ -156,13 +159,13 @@ def split_table(seed: int) -> None:
             print(f"{name:<44} {x.size:7d} {x.mean():7.1f} {np.median(x):7.1f} {np.percentile(x, 99):7.1f}")
 
     m, p = kind == "mpc", kind == "plan"
+    mpc_entry = s.entry
     line("on_frame, no spin controller", frame[kind == ""])
     line("on_frame, spinning MPC frame", frame[m])
     line("  SpinController.update", upd[m])
-    line("    LaguerreMpc.step (solve before)", solve[m])
-    line("      QP solver (OSQP update_data_vec+solve)", qp[m])
-    line("      solve outside the QP solver", solve[m] - qp[m])
-    line("    update outside LaguerreMpc.solve", upd[m] - solve[m])
+    line(f"    LaguerreMpc.{mpc_entry}", solve[m])
+    line("      of it OSQP update_data_vec+solve (wall)", qp[m])
+    line(f"    update outside LaguerreMpc.{mpc_entry}", upd[m] - solve[m])
     line("  on_frame outside SpinController.update", frame[m] - upd[m])
     line("on_frame, planned spin-up frame", frame[p])
     line("  SpinController.update (plan)", upd[p])

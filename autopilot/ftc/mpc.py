@@ -128,9 +128,12 @@ def _upper_limit(u_max: Array, u_min: Array, out: Array) -> None:
 @numba.njit(cache=True)
 def _first_move(
     l0: Array, eta: Array, u_prev: Array, u_min: Array, top: Array, tol: Array
-) -> tuple[Array, Array, bool, float]:
-    """``(du, u_now, outside, excess)``: the first move ``du = L0 eta``, ``u_now = u_prev + du``, whether
-    ``u_now`` leaves [u_min, top] by more than ``tol`` and by how much at most (0 inside)."""
+) -> tuple[Array, Array, Array, bool, float]:
+    """``(eta, du, u_now, outside, excess)``: the solver's ``eta`` (zeros if not all finite), the
+    first move ``du = L0 eta``, ``u_now = u_prev + du``, whether ``u_now`` leaves [u_min, top] by
+    more than ``tol`` and by how much at most (0 inside)."""
+    if not np.all(np.isfinite(eta)):
+        eta = np.zeros(eta.size)
     du = np.dot(l0, eta)
     u_now = u_prev + du
     viol = False
@@ -151,7 +154,7 @@ def _first_move(
         excess = lo_max
     if hi_max > excess:
         excess = hi_max
-    return du, u_now, viol, excess
+    return eta, du, u_now, viol, excess
 
 
 @numba.njit(cache=True)
@@ -349,7 +352,7 @@ class LaguerreMpc:
         if eta is None:
             return False
         e = np.ascontiguousarray(eta, dtype=float)
-        return bool(np.all(np.isfinite(e))) and not _first_move(self.L0, e, u_prev, self.u_min, top, self._tol_span)[2]
+        return bool(np.all(np.isfinite(e))) and not _first_move(self.L0, e, u_prev, self.u_min, top, self._tol_span)[3]
 
     def solve(self, x: Array, u_prev: Array, u_max: Array | None = None) -> MpcSolution:
         """Optimal first move for augmented state ``x`` = [dx_m; y - r] and last input ``u_prev``.
@@ -365,9 +368,9 @@ class LaguerreMpc:
     def step(
         self, x: Array, u_prev: Array, u_max: Array | None = None
     ) -> tuple[Array, Array, Array, str, int, float, bool, float]:
-        """:meth:`solve` without its record (the spinning controller's frame): ``(eta, du_now, u_now,
-        status, iterations, solve_time_s, constraint_violation, excess)`` as in
-        :class:`MpcSolution`; ``x`` and ``u_prev`` must be contiguous float64 arrays."""
+        """:meth:`solve` without its record: ``(eta, du_now, u_now, status, iterations, solve_time_s,
+        constraint_violation, excess)`` as in :class:`MpcSolution`; ``x`` and ``u_prev`` must be
+        contiguous float64 arrays."""
         if u_max is None:
             top = self.u_max
         else:
@@ -376,6 +379,16 @@ class LaguerreMpc:
         qv, lo, hi = self._q, self._lo, self._hi
         _qp_vectors(self._psi2, x, u_prev, self.u_min, top, self._n_pts, self._CA_pow, self._y_lo, self._y_hi,
                     qv, lo, hi)  # fmt: skip
+        eta, iters, status, dt = self.qp_solve(qv, lo, hi, u_prev, top)
+        eta, du, u_now, viol, excess = _first_move(self.L0, eta, u_prev, self.u_min, top, self._tol_span)
+        return eta, du, u_now, status, iters, dt, viol, excess
+
+    def qp_solve(self, qv: Array, lo: Array, hi: Array, u_prev: Array, top: Array) -> tuple[Array, int, str, float]:
+        """The QP with the vectors ``q``, ``l``, ``u`` (:func:`_qp_vectors`; ``u_prev`` and the
+        upper input limit ``top`` they were made with judge a solve stopped at the iteration cap):
+        ``(eta, iterations, status, solve_time_s)``; eta may be non-finite (:func:`_first_move`
+        replaces it), zeros when the solver gave none. The wall time of the solver's calls
+        (perf_counter) is instrumentation."""
         t0 = time.perf_counter()
         if self._osqp is not None:
             if _OSQP_V1:
@@ -414,15 +427,15 @@ class LaguerreMpc:
                 x_sol, y_sol = res.x, res.y
             if x_sol is not None and y_sol is not None:
                 self._warm = (x_sol, y_sol)
-            eta = np.ascontiguousarray(x_sol, dtype=float) if x_sol is not None else np.zeros(self.n_eta)
-            if x_sol is None or not np.isfinite(eta).all():
-                eta = np.zeros(self.n_eta)
-        else:
-            assert self._hild is not None
-            hres = self._hild.solve(qv, np.concatenate([hi, -lo]))
-            dt = time.perf_counter() - t0
-            eta = np.ascontiguousarray(hres.x, dtype=float)
-            iters = hres.iterations
-            status = "solved" if hres.converged else "max_iter_reached"
-        du, u_now, viol, excess = _first_move(self.L0, eta, u_prev, self.u_min, top, self._tol_span)
-        return eta, du, u_now, status, iters, dt, viol, excess
+            if x_sol is None:
+                return np.zeros(self.n_eta), iters, status, dt
+            return np.ascontiguousarray(x_sol, dtype=float), iters, status, dt
+        assert self._hild is not None
+        hres = self._hild.solve(qv, np.concatenate([hi, -lo]))
+        dt = time.perf_counter() - t0
+        return (
+            np.ascontiguousarray(hres.x, dtype=float),
+            hres.iterations,
+            "solved" if hres.converged else "max_iter_reached",
+            dt,
+        )

@@ -38,7 +38,7 @@ import numpy.typing as npt
 from scipy.linalg import expm
 
 from autopilot.control_types import FlightState, PositionSetpoint
-from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName
+from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName, _first_move, _qp_vectors
 from autopilot.ftc.relaxed_hover import RelaxedHoverEquilibrium, axis_error, linearise, relaxed_hover_equilibrium
 from autopilot.ftc.spinup_plan import PlannerConfig, SpinupPlan, SpinupPlanner, hover_forces, plan_state, switch_state
 from ftc_common.rotation import quat_to_dcm, quat_to_euler
@@ -65,7 +65,12 @@ def _floats3(v: Vec3) -> Vec3:
 _P_POS_KP, _P_POS_KI, _P_ALT_KP, _P_ALT_KD, _P_ALT_KI, _P_KD_H = 0, 1, 2, 3, 4, 5
 _P_LAND_SPEED, _P_LAND_SLOW_ALT, _P_LAND_SLOW_SPEED, _P_ACC_Z_MAX, _P_MAX_TAN, _P_MASS = 6, 7, 8, 9, 10, 11
 _P_DESCENT, _P_SPINUP_FRAC, _P_CLIMB_MAX, _P_ALT_OVER, _P_F_TOP, _P_F_SUM_CAP, _P_F_BAR_SUM = 12, 13, 14, 15, 16, 17, 18
-_N_PAR = 19
+_P_OPP_FRAC = 19  # spinup_opp_frac where a slow-spin upper force limit exists, else 0
+_N_PAR = 20
+# the rows of the force-deviation limits (``SpinController._lims``) [N]: lower, upper, upper while the
+# spin is slow (spinup_opp_*) as the QP takes it (never below the lower) and as the move is clipped
+# to, and the QP's violation tolerance (1e-4 of the range)
+_L_MIN, _L_MAX, _L_TOP_SLOW, _L_HI_SLOW, _L_TOL = 0, 1, 2, 3, 4
 # the frame kernel's state (``SpinController._ws``): time near the ground while landing [s],
 # touched down, spun up past ``spinup_frac``, the model state of the previous frame is set (0/1)
 _W_LANDED_S, _W_TOUCHED, _W_SPUN_UP, _W_X_PREV_SET = 0, 1, 2, 3
@@ -173,14 +178,18 @@ def _frame_step(
     par: Array, ws: Array, int_pos: Array, f_hat: Array, f_bar: Array, n_bar: Array, omega_bar: Array,
     sched: Array, x_prev: Array, x_aug: Array, R: Array, quat: Quat, omega: Vec3, pos: Vec3, vel: Vec3,
     sp_pos: Vec3, sp_vel: Vec3, landing: bool, dt: float, tilt_scale: float, a_h_max: float,
-    integrate: bool, r_in_state: bool,
-) -> tuple[float, float, float, float, float, float, float, bool, int]:  # fmt: skip
+    integrate: bool, r_in_state: bool, qp: bool, psi2_all: Array, lims: Array, u_prev: Array, n_pts: int,
+    ca_pow: Array, y_lo: Array, y_hi: Array, qv: Array, lo: Array, hi: Array,
+) -> tuple[float, float, float, float, float, float, float, bool, int, bool]:  # fmt: skip
     """What :meth:`SpinController.update` computes before the QP, in one call: the outer loops,
     the attitude ``R`` (body -> NED, written into ``R``), the axis error ``nu``, the summed-force set
     point (spin-up boost, cap), the touchdown check, the MPC's augmented state (written into
-    ``x_aug``; ``x_prev`` kept for the next frame) and the scheduled model's index. Returns
-    ``(d_x, d_y, d_z, axis_error_deg, nu_x, nu_y, f_sum_des, landed, active)``. The state in ``ws``
-    (see ``_W_*``), ``int_pos`` updated in place; landed: nothing after the touchdown check."""
+    ``x_aug``; ``x_prev`` kept for the next frame), the scheduled model's index and, with ``qp``,
+    the QP's vectors ``qv``, ``lo``, ``hi`` for that model (``psi2_all[active]`` = its 2 Psi;
+    :func:`autopilot.ftc.mpc._qp_vectors`) with the upper force limit of a slow spin where it
+    applies. Returns ``(d_x, d_y, d_z, axis_error_deg, nu_x, nu_y, f_sum_des, landed, active,
+    slow)``. The state in ``ws`` (see ``_W_*``), ``int_pos`` updated in place; landed: nothing
+    after the touchdown check."""
     d0, d1, d2, thrust_along = _outer_step(
         par, int_pos, pos, vel, sp_pos, sp_vel, landing, dt, tilt_scale, a_h_max, integrate
     )
@@ -234,7 +243,7 @@ def _frame_step(
         ws[_W_LANDED_S] = ws[_W_LANDED_S] + dt if near else 0.0
         ws[_W_TOUCHED] = 1.0 if ws[_W_LANDED_S] > 0.1 else 0.0
     if landing and ws[_W_TOUCHED] != 0.0:
-        return d0, d1, d2, err_deg, float(nu[0]), float(nu[1]), f_sum_des, True, 0
+        return d0, d1, d2, err_deg, float(nu[0]), float(nu[1]), f_sum_des, True, 0, False
     # the MPC model's state: body-rate deviations from the equilibrium's, the reduced attitude
     # error (x, y) and the modelled rotor-force deviations [N]; then the augmented state
     nr = 3 if r_in_state else 2
@@ -263,7 +272,13 @@ def _frame_step(
         if k < best:
             best = k
             active = i
-    return d0, d1, d2, err_deg, float(nu[0]), float(nu[1]), f_sum_des, False, active
+    # while the spin is slow the rotor opposite the lost one is held low (SpinController._spinup_u_max)
+    opp = par[_P_OPP_FRAC]
+    slow = opp > 0.0 and not abs(omega[2] / omega_bar[2]) >= opp
+    if qp:
+        top = lims[_L_TOP_SLOW] if slow else lims[_L_MAX]
+        _qp_vectors(psi2_all[active], x_aug, u_prev, lims[_L_MIN], top, n_pts, ca_pow, y_lo, y_hi, qv, lo, hi)
+    return d0, d1, d2, err_deg, float(nu[0]), float(nu[1]), f_sum_des, False, active, slow
 
 
 @numba.njit(cache=True)
@@ -301,12 +316,19 @@ def _rotor_commands(
 
 @numba.njit(cache=True)
 def _command_step(
-    u_now: Array, u_min: Array, u_hi: Array, u_prev: Array, f_bar: Array, f_hat: Array, alpha: float,
+    l0: Array, eta: Array, u_prev: Array, lims: Array, slow: bool, f_bar: Array, f_hat: Array, alpha: float,
     controlled: IntArray, failed: IntArray, b: float, w_min: float, w_max: float, forces: Array, speeds: Array,
-) -> bool:  # fmt: skip
-    """After the QP: the move ``u_now`` clipped into [u_min, u_hi] (the last one kept if not
+) -> tuple[bool, float, bool]:  # fmt: skip
+    """After the QP, in one call: its first move (:func:`autopilot.ftc.mpc._first_move` on the
+    solver's ``eta``: u(k) = ``u_prev`` + L0 eta, judged against the limits), the move clipped
+    into [u_min, u_max] (the slow-spin upper limit while ``slow``; the last move kept if not
     finite) becomes ``u_prev``; the commanded forces ``f_bar + u`` advance the force model
-    ``f_hat`` and give the rotors' forces and speeds (:func:`_rotor_commands`, its return)."""
+    ``f_hat`` and give the rotors' forces and speeds (:func:`_rotor_commands`). Returns (the QP's
+    move outside its limits, by how much [N], a rotor speed outside its limits)."""
+    u_min = lims[_L_MIN]
+    top = lims[_L_TOP_SLOW] if slow else lims[_L_MAX]
+    _, _, u_now, viol, excess = _first_move(l0, eta, u_prev, u_min, top, lims[_L_TOL])
+    u_hi = lims[_L_HI_SLOW] if slow else lims[_L_MAX]
     m = u_now.size
     u = np.empty(m)
     finite = True
@@ -321,7 +343,7 @@ def _command_step(
         u_prev[:] = u
     f_cmd = f_bar + u_prev
     _force_model(f_hat, f_cmd, alpha)
-    return _rotor_commands(f_cmd, controlled, failed, b, w_min, w_max, forces, speeds)
+    return viol, excess, _rotor_commands(f_cmd, controlled, failed, b, w_min, w_max, forces, speeds)
 
 
 @dataclass(frozen=True)
@@ -569,13 +591,26 @@ class SpinController:
         self._speeds = np.zeros(model.n_rotors)
         self._sp_last: PositionSetpoint | None = None
         self._sp_f: tuple[Vec3, Vec3] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-        # the upper force-deviation limits while the spin is slow (:meth:`_spinup_u_max`)
+        # the upper force-deviation limits [N] while the spin is slow: below ``spinup_opp_frac`` of the
+        # equilibrium rate the rotor opposite the lost one (same spin direction) gives at most its
+        # idle force plus ``spinup_opp_margin_n``. Its torque then opposes the spin-up least (the
+        # fastest spin-up, as the trajectory optimiser's does), and the pitch torque it would add
+        # while the spin cannot balance it yet stays small (the frame kernel picks them)
         self._u_top_slow: Array | None = None
         if self._opposite is not None and config.spinup_opp_frac > 0.0 and abs(self._omega_bar[2]) >= 1e-6:
             top = self._u_max.copy()
             j = self._opposite
             top[j] = min(top[j], model.rotor_force_min_n + config.spinup_opp_margin_n - self._f_bar[j])
             self._u_top_slow = top
+        # the force-deviation limits by row (_L_*) and the QP's vectors for every scheduled model
+        # (they share the Laguerre functions, limits and constraint points: one config)
+        mpc0 = self._mpcs[0]
+        slow = self._u_top_slow if self._u_top_slow is not None else self._u_max
+        self._lims = np.array([mpc0.u_min, mpc0.u_max, np.maximum(slow, mpc0.u_min), slow, mpc0._tol_span], dtype=float)
+        par[_P_OPP_FRAC] = config.spinup_opp_frac if self._u_top_slow is not None else 0.0
+        self._psi2_all = np.ascontiguousarray(np.stack([mp._psi2 for mp in self._mpcs]))
+        self._l0 = mpc0.L0
+        self._qv, self._lo, self._hi = np.zeros(mpc0.n_eta), np.zeros(len(mpc0._lo)), np.zeros(len(mpc0._hi))
 
     def _discrete(self, A: Array, B: Array, m: int) -> tuple[Array, Array, Array]:
         if not self._r_in_state:
@@ -641,19 +676,22 @@ class SpinController:
         sp_pos, sp_vel = self._setpoint_floats(sp)
         omega = _floats3(state.omega_frd_rad_s)
         q = state.quat_wxyz
-        d0, d1, d2, err_deg, nu0, nu1, f_sum_des, landed, active = _frame_step(
+        mpc0 = self._mpcs[0]
+        d0, d1, d2, err_deg, nu0, nu1, f_sum_des, landed, active, slow = _frame_step(
             self._par, self._ws, self._int_pos, self._f_hat, self._f_bar, self._n_bar, self._omega_bar,
             self._sched_arr, self._x_prev, self._x_aug, self._R,
             (float(q[0]), float(q[1]), float(q[2]), float(q[3])), omega, _floats3(state.pos_ned_m),
             _floats3(state.vel_ned_m_s), sp_pos, sp_vel, bool(sp.landing), dt, self._tilt_scale, a_h_max,
-            not flying, self._r_in_state,
+            not flying, self._r_in_state, not flying, self._psi2_all, self._lims, self._u_prev, mpc0._n_pts,
+            mpc0._CA_pow, mpc0._y_lo, mpc0._y_hi, self._qv, self._lo, self._hi,
         )  # fmt: skip
         d = (d0, d1, d2)
         if landed:
             return self._landed_output(d)
         self._active = active
-        self.mpc = self._mpcs[active]
+        self.mpc = mpc = self._mpcs[active]
         alpha = 1.0 - math.exp(-dt / self._tau_m)
+        v = self.model
         if flying:
             f_cmd = self._plan_command(state, self._R)
             self._plan_k += 1
@@ -662,22 +700,23 @@ class SpinController:
             assert self._planner is not None
             self._f_trk = self._planner.motor(self._f_trk, f_cmd, dt)
             viol = _rotor_commands(
-                f_cmd, self._ctrl_idx, self._failed_idx, self.model.thrust_coeff_n_s2,
-                self.model.rotor_speed_min_rad_s, self.model.rotor_speed_max_rad_s, self._forces, self._speeds,
+                f_cmd, self._ctrl_idx, self._failed_idx, v.thrust_coeff_n_s2, v.rotor_speed_min_rad_s,
+                v.rotor_speed_max_rad_s, self._forces, self._speeds,
             )  # fmt: skip
             return self._output(d, 0.0, "plan", viol, err_deg, 0.0, f_sum_des)
         if plan is not None:
             self._plan_k += 1  # counts the post-plan frames (tilt ramp, acceleration limit)
-        u_top = self._spinup_u_max(omega)  # None: the MPC's own limits
-        _, _, u_now, status, _, solve_s, viol, excess = self.mpc.step(self._x_aug, self._u_prev, u_top)
-        viol_w = _command_step(
-            u_now, self._u_min, self._u_max if u_top is None else u_top, self._u_prev, self._f_bar, self._f_hat,
-            alpha, self._ctrl_idx, self._failed_idx, self.model.thrust_coeff_n_s2,
-            self.model.rotor_speed_min_rad_s, self.model.rotor_speed_max_rad_s, self._forces, self._speeds,
+        lims = self._lims
+        eta, _, status, solve_s = mpc.qp_solve(
+            self._qv, self._lo, self._hi, self._u_prev, lims[_L_TOP_SLOW] if slow else lims[_L_MAX]
+        )
+        viol, excess, viol_w = _command_step(
+            self._l0, eta, self._u_prev, lims, slow, self._f_bar, self._f_hat, alpha, self._ctrl_idx,
+            self._failed_idx, v.thrust_coeff_n_s2, v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s,
+            self._forces, self._speeds,
         )  # fmt: skip
         return self._output(d, solve_s, status, viol or viol_w, err_deg, excess, f_sum_des)
 
-    # ---- planned spin-up ----------------------------------------------------------------------
     def _plan_key(self) -> tuple[object, ...]:
         """What the plan is a function of besides its start and the planner's code: the model,
         the loss, the settings and every input :meth:`_make_planner` gives the planner (so a
@@ -814,18 +853,6 @@ class SpinController:
         if not np.isfinite(f).all():
             f = p.forces_n[k].copy()
         return clip(f, self.model.rotor_force_min_n, self.model.rotor_force_max_n)
-
-    def _spinup_u_max(self, omega: Vec3) -> Array | None:
-        """Upper force-deviation limits [N] for this step (None: the usual ones): while the spin is below
-        ``spinup_opp_frac`` of the equilibrium rate, the rotor opposite the lost one (same spin
-        direction) may give at most its idle force plus ``spinup_opp_margin_n``. Its torque
-        then opposes the spin-up least (the fastest spin-up, as the trajectory optimiser's
-        does), and the pitch torque it would add while the spin cannot balance it yet stays
-        small. (The limits are made once, at construction; not to be modified.)"""
-        top = self._u_top_slow
-        if top is None or abs(float(omega[2]) / self._omega_bar[2]) >= self.config.spinup_opp_frac:
-            return None
-        return top
 
     @property
     def modelled_forces_n(self) -> tuple[float, ...]:
