@@ -312,6 +312,22 @@ class LaguerreMpc:
         )
         return solver
 
+    def fresh(self) -> LaguerreMpc:
+        """A new MPC of the same problem as the constructor makes it from the same arguments (its
+        own solver set up anew, its own buffers, no solve made), sharing this one's matrices (the
+        solves only read them). Building the matrices is most of a construction's cost."""
+        new = copy.copy(self)
+        new._q, new._lo, new._hi = np.zeros_like(self._q), np.zeros_like(self._lo), np.zeros_like(self._hi)
+        new._top = np.zeros_like(self._top)
+        new._warm = None
+        new._osqp = new._make_osqp() if self._osqp is not None else None
+        new._hild = None
+        if self._hild is not None:
+            new._hild = HildrethSolver(
+                2.0 * self.Omega, np.vstack([self.A_con, -self.A_con]), max_iter=self.config.hildreth_max_iter
+            )
+        return new
+
     def __deepcopy__(self, memo: dict[int, Any]) -> LaguerreMpc:
         """A copy with its own OSQP problem (the solver object cannot be copied), set up anew and
         warm started from the last solution. A copy made before any solve (e.g. a prepared

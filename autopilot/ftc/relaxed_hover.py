@@ -41,6 +41,7 @@ also checks the rank of the controllability matrix.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -142,9 +143,19 @@ def relaxed_hover_equilibrium(
     each other (rho = 0). A solution whose forces leave [f_min, max_force_fraction * f_max] is
     infeasible; then the best-descent solution (largest force at ``max_force_fraction * f_max``)
     is returned with ``feasible=False``.
+
+    Deterministic in its inputs, so kept per process (the autopilot asks for the same
+    equilibria for every flight: the rho check and the failure controllers built ahead).
     """
+    return _equilibrium(v, tuple(sorted(set(failed))), float(rho), float(max_force_fraction))
+
+
+@functools.lru_cache(maxsize=256)
+def _equilibrium(
+    v: VehicleParams, failed: tuple[int, ...], rho: float, max_force_fraction: float
+) -> RelaxedHoverEquilibrium:
+    """:func:`relaxed_hover_equilibrium` (``failed`` sorted, unique), computed once per inputs."""
     n = v.n_rotors
-    failed = tuple(sorted(set(failed)))
     if not failed or any(not 0 <= i < n for i in failed):
         raise ValueError(f"failed rotors must be 0-based indices below {n}, got {failed}")
     if n != 4:

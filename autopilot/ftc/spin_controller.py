@@ -39,7 +39,13 @@ from scipy.linalg import expm
 
 from autopilot.control_types import FlightState, PositionSetpoint
 from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName, _first_move, _qp_vectors
-from autopilot.ftc.relaxed_hover import RelaxedHoverEquilibrium, axis_error, linearise, relaxed_hover_equilibrium
+from autopilot.ftc.relaxed_hover import (
+    RelaxedHoverEquilibrium,
+    SpinLinearModel,
+    axis_error,
+    linearise,
+    relaxed_hover_equilibrium,
+)
 from autopilot.ftc.spinup_plan import PlannerConfig, SpinupPlan, SpinupPlanner, hover_forces, plan_state, switch_state
 from ftc_common.rotation import quat_to_dcm, quat_to_euler
 from ftc_common.smallmath import clip
@@ -53,6 +59,10 @@ Quat = tuple[float, float, float, float]
 # plans computed ahead, per process, by (model, lost rotors, settings): same inputs, same plan
 _PLAN_CACHE: dict[tuple[object, ...], SpinupPlan] = {}
 _PLAN_CACHE_MAX = 64
+# what controllers are built from, per process, by (model, lost rotors, settings): see SpinController._build
+_BUILT: dict[
+    tuple[object, ...], tuple[RelaxedHoverEquilibrium, SpinLinearModel, tuple[float, ...], tuple[LaguerreMpc, ...]]
+] = {}
 
 
 def _floats3(v: Vec3) -> Vec3:
@@ -495,9 +505,15 @@ class SpinController:
         self.model = model
         self.config = config
         self.failed = tuple(sorted(failed))
-        eq = relaxed_hover_equilibrium(model, self.failed, config.rho, config.max_force_fraction)
+        key = (model, self.failed, config)
+        built = _BUILT.get(key)
+        if built is None:
+            built = self._build(model, self.failed, config)
+            if len(_BUILT) >= _PLAN_CACHE_MAX:
+                _BUILT.pop(next(iter(_BUILT)))
+            _BUILT[key] = built
+        eq, lin, self._sched, protos = built
         self.equilibrium: RelaxedHoverEquilibrium = eq
-        lin = linearise(model, eq)
         self.linear_model = lin
         self.controlled = lin.controlled
         m = len(self.controlled)
@@ -506,28 +522,9 @@ class SpinController:
         self._f_bar = f_bar
         self._u_min = np.full(m, model.rotor_force_min_n) - f_bar
         self._u_max = np.full(m, model.rotor_force_max_n) - f_bar
-        mcfg = MpcConfig(
-            laguerre_a=(config.mpc_a,) * m,
-            laguerre_n=(config.mpc_n,) * m,
-            horizon_np=config.mpc_np,
-            q_y=(config.q_nu, config.q_nu, config.q_thrust),
-            r_l=config.mpc_r_l,
-            constraint_points=config.constraint_points,
-            solver=config.solver,
-            osqp_eps=config.osqp_eps,
-            osqp_max_iter=config.osqp_max_iter,
-            osqp_eps_rel=config.osqp_eps_rel,
-            hildreth_max_iter=config.hildreth_max_iter,
-        )
-        # gain schedule over the spin rate: one MPC per fraction of the equilibrium spin
-        om_bar = np.array(eq.omega_frd_rad_s)
-        self._sched = tuple(sorted(set(config.schedule_fractions) | {1.0}))
-        self._mpcs: list[LaguerreMpc] = []
-        for frac in self._sched:
-            om_s = om_bar * frac
-            lin_s = linearise(model, eq, omega_frd_rad_s=(float(om_s[0]), float(om_s[1]), float(om_s[2])))
-            Ad, Bd, C = self._discrete(lin_s.A, lin_s.B, m)
-            self._mpcs.append(LaguerreMpc(Ad, Bd, C, mcfg, self._u_min, self._u_max))
+        # gain schedule over the spin rate: one MPC per fraction of the equilibrium spin, each a
+        # fresh copy (own solver) of the ones built for these inputs
+        self._mpcs: list[LaguerreMpc] = [p.fresh() for p in protos]
         self.mpc = self._mpcs[-1]
         self._active = len(self._mpcs) - 1
         self._omega_bar = np.array(eq.omega_frd_rad_s)
@@ -612,8 +609,45 @@ class SpinController:
         self._l0 = mpc0.L0
         self._qv, self._lo, self._hi = np.zeros(mpc0.n_eta), np.zeros(len(mpc0._lo)), np.zeros(len(mpc0._hi))
 
-    def _discrete(self, A: Array, B: Array, m: int) -> tuple[Array, Array, Array]:
-        if not self._r_in_state:
+    @classmethod
+    def _build(
+        cls, model: VehicleParams, failed: tuple[int, ...], config: SpinConfig
+    ) -> tuple[RelaxedHoverEquilibrium, SpinLinearModel, tuple[float, ...], tuple[LaguerreMpc, ...]]:
+        """What a controller is built from, a function of its inputs only: the equilibrium, its
+        linear model, the scheduled spin fractions and one MPC per fraction (not flown itself:
+        controllers fly :meth:`LaguerreMpc.fresh` copies)."""
+        eq = relaxed_hover_equilibrium(model, failed, config.rho, config.max_force_fraction)
+        lin = linearise(model, eq)
+        m = len(lin.controlled)
+        f_bar = np.array(eq.forces_n)[list(lin.controlled)]
+        u_min = np.full(m, model.rotor_force_min_n) - f_bar
+        u_max = np.full(m, model.rotor_force_max_n) - f_bar
+        mcfg = MpcConfig(
+            laguerre_a=(config.mpc_a,) * m,
+            laguerre_n=(config.mpc_n,) * m,
+            horizon_np=config.mpc_np,
+            q_y=(config.q_nu, config.q_nu, config.q_thrust),
+            r_l=config.mpc_r_l,
+            constraint_points=config.constraint_points,
+            solver=config.solver,
+            osqp_eps=config.osqp_eps,
+            osqp_max_iter=config.osqp_max_iter,
+            osqp_eps_rel=config.osqp_eps_rel,
+            hildreth_max_iter=config.hildreth_max_iter,
+        )
+        om_bar = np.array(eq.omega_frd_rad_s)
+        sched = tuple(sorted(set(config.schedule_fractions) | {1.0}))
+        mpcs = []
+        for frac in sched:
+            om_s = om_bar * frac
+            lin_s = linearise(model, eq, omega_frd_rad_s=(float(om_s[0]), float(om_s[1]), float(om_s[2])))
+            Ad, Bd, C = cls._discrete(lin_s.A, lin_s.B, m, config.include_r_state, config.dt_s)
+            mpcs.append(LaguerreMpc(Ad, Bd, C, mcfg, u_min, u_max))
+        return eq, lin, sched, tuple(mpcs)
+
+    @staticmethod
+    def _discrete(A: Array, B: Array, m: int, r_in_state: bool, dt_s: float) -> tuple[Array, Array, Array]:
+        if not r_in_state:
             keep = [0, 1, 3, 4, *range(5, 5 + m)]
             A = A[np.ix_(keep, keep)]
             B = B[keep, :]
@@ -627,7 +661,7 @@ class SpinController:
         # computes it; scipy.signal itself costs over a second of import at every start)
         n = A.shape[0]
         em = np.vstack((np.hstack((A, B)), np.zeros((B.shape[1], n + B.shape[1]))))
-        ms = expm(self.config.dt_s * em)[:n, :]
+        ms = expm(dt_s * em)[:n, :]
         return np.asarray(ms[:, :n]), np.asarray(ms[:, n:]), C
 
     # ---- outer loops ------------------------------------------------------------------------
