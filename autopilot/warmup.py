@@ -36,7 +36,7 @@ from autopilot.core import Autopilot
 from autopilot.estimator import PositionEstimator, PositionNoise
 from autopilot.fdi import FdiConfig, RotorFaultDetector, _fdi_kernel
 from autopilot.ftc.hildreth import hildreth_qp
-from autopilot.ftc.spin_controller import SpinConfig, SpinController
+from autopilot.ftc.spin_controller import SpinConfig, SpinController, _force_model, _rotor_commands
 from autopilot.ftc.spinup_plan import _step, hover_forces
 from autopilot.params import ParamStore
 from ftc_common.messages import GpsFix, ImuFrame
@@ -138,8 +138,36 @@ def warm_up(model: VehicleParams, parallel: bool = False) -> None:
     for k in range(WARM_FRAMES):
         st = FlightState(k * 4000, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -9.80665))
         spin.update(st, sp, 0.004)
+    _warm_spin_frame(model)
     if helper is not None:
         print(f"autopilot: flight kernels ready in {time.perf_counter() - t0:.1f} s", flush=True)
+
+
+def _warm_spin_frame(model: VehicleParams) -> None:
+    """The spinning controller's kernels that a flight calls from Python at the switch or in a
+    planned spin-up frame (the priming at the switch: outer loops, axis error, model state; the
+    planned frame's force model and rotor commands) and the MPC's own entry points (a solve with
+    a replaced upper limit, the cost), on scratch objects; the MPC frame's kernels run in
+    :func:`warm_up`'s frames."""
+    if model.n_rotors != 4:
+        return
+    spin = SpinController(model, (0,), SpinConfig(spinup_plan=False))
+    st = FlightState(0, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -GRAVITY_M_S2))
+    sp = PositionSetpoint((0.0, 0.0, -10.0))
+    spin.prime(st, sp, (model.hover_speed_rad_s,) * model.n_rotors)
+    f = spin._f_bar.copy()
+    _force_model(spin._f_hat, f, 0.1)
+    _rotor_commands(
+        f, spin._ctrl_idx, spin._failed_idx, model.thrust_coeff_n_s2, model.rotor_speed_min_rad_s,
+        model.rotor_speed_max_rad_s, spin._forces, spin._speeds,
+    )  # fmt: skip
+    mpc = spin.mpc
+    x = np.zeros(mpc.A.shape[0])
+    mpc.solve(x, spin._u_prev, spin._u_max)
+    mpc._first_move_inside(np.zeros(mpc.n_eta), spin._u_prev, spin._u_max)
+    land = PositionSetpoint((0.0, 0.0, float("nan")), landing=True)
+    for _ in range(WARM_FRAMES):
+        spin.update(st, land, 0.004)
 
 
 def _warm_part_a(model: VehicleParams) -> None:

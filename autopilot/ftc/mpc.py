@@ -91,30 +91,24 @@ def omega_psi(
 
 
 # ---- per-solve kernels (numba) ----------------------------------------------------------------
-# The products call BLAS through numba's np.dot with the operands' layouts as numpy's ``@`` had
-# them (C-contiguous matrix times vector, vector times C-contiguous matrix, vector dot vector), so
-# they go to the same OpenBLAS kernels and sum in the same order: the results are numpy's bit for bit.
+# The matrix products stay numpy's (BLAS) calls: numba's np.dot would compile its BLAS binding
+# (seconds at a cold start) and OpenBLAS's summation order is not a simple loop's.
 @numba.njit(cache=True)
-def _qp_vectors(
-    psi2: Array, x: Array, u_prev: Array, u_min: Array, top: Array, n_pts: int,
-    ca_pow: Array, y_lo: Array, y_hi: Array, q: Array, lo: Array, hi: Array,
-) -> None:  # fmt: skip
-    """The QP's vectors for augmented state ``x`` and last input ``u_prev``, in place: ``q = 2 Psi x``
-    (``psi2`` = 2 Psi), the bounds ``lo``/``hi``: the input limits ``u_min``/``top`` minus ``u_prev``
-    at each of the ``n_pts`` constraint points, then the output limits minus their free response
-    ``ca_pow x``."""
-    q[:] = np.dot(psi2, x)
+def _qp_bounds(
+    u_prev: Array, u_min: Array, top: Array, n_pts: int, cx: Array, y_lo: Array, y_hi: Array, lo: Array, hi: Array
+) -> None:
+    """The QP's constraint bounds in place: the input limits ``u_min``/``top`` minus ``u_prev``
+    at each of the ``n_pts`` constraint points, then the output limits ``y_lo``/``y_hi`` minus
+    their free response ``cx`` (= C A^m x)."""
     nu = u_prev.size
     for k in range(n_pts):
         for i in range(nu):
             lo[k * nu + i] = u_min[i] - u_prev[i]
             hi[k * nu + i] = top[i] - u_prev[i]
-    if y_lo.size:
-        cx = np.dot(ca_pow, x)
-        m = nu * n_pts
-        for i in range(y_lo.size):
-            lo[m + i] = y_lo[i] - cx[i]
-            hi[m + i] = y_hi[i] - cx[i]
+    m = nu * n_pts
+    for i in range(y_lo.size):
+        lo[m + i] = y_lo[i] - cx[i]
+        hi[m + i] = y_hi[i] - cx[i]
 
 
 @numba.njit(cache=True)
@@ -126,16 +120,12 @@ def _upper_limit(u_max: Array, u_min: Array, out: Array) -> None:
 
 
 @numba.njit(cache=True)
-def _first_move(
-    l0: Array, eta: Array, u_prev: Array, u_min: Array, top: Array, tol: Array
-) -> tuple[Array, Array, Array, bool, float]:
-    """``(eta, du, u_now, outside, excess)``: the solver's ``eta`` (zeros if not all finite), the
-    first move ``du = L0 eta``, ``u_now = u_prev + du``, whether ``u_now`` leaves [u_min, top] by
-    more than ``tol`` and by how much at most (0 inside)."""
-    if not np.all(np.isfinite(eta)):
-        eta = np.zeros(eta.size)
-    du = np.dot(l0, eta)
-    u_now = u_prev + du
+def _first_move(du: Array, u_prev: Array, u_min: Array, top: Array, tol: Array) -> tuple[Array, bool, float]:
+    """``(u_now, outside, excess)`` of the first move ``du`` (= L0 eta): ``u_now = u_prev + du``,
+    whether it leaves [u_min, top] by more than ``tol`` and by how much at most (0 inside)."""
+    u_now = np.empty(u_prev.size)
+    for i in range(u_now.size):
+        u_now[i] = u_prev[i] + du[i]
     viol = False
     lo_max = u_min[0] - u_now[0]
     hi_max = u_now[0] - top[0]
@@ -154,13 +144,7 @@ def _first_move(
         excess = lo_max
     if hi_max > excess:
         excess = hi_max
-    return eta, du, u_now, viol, excess
-
-
-@numba.njit(cache=True)
-def _cost(eta: Array, omega: Array, psi: Array, x: Array) -> float:
-    """``eta^T Omega eta + 2 eta^T Psi x`` (eq. 5.24 without the eta-independent term)."""
-    return np.dot(np.dot(eta, omega), eta) + np.dot(np.dot(2.0 * eta, psi), x)
+    return u_now, viol, excess
 
 
 @dataclass(frozen=True)
@@ -351,11 +335,13 @@ class LaguerreMpc:
         lo = np.empty(self._n_pts * len(u_prev) + len(self._y_lo))
         hi = np.empty_like(lo)
         top = self.u_max if u_max is None else np.asarray(u_max, dtype=float)
-        x = np.ascontiguousarray(x, dtype=float)
         u_prev = np.ascontiguousarray(u_prev, dtype=float)
-        _qp_vectors(self._psi2, x, u_prev, self.u_min, top, self._n_pts, self._CA_pow, self._y_lo, self._y_hi,
-                    np.empty(self.n_eta), lo, hi)  # fmt: skip
+        _qp_bounds(u_prev, self.u_min, top, self._n_pts, self._free_response(x), self._y_lo, self._y_hi, lo, hi)
         return lo, hi
+
+    def _free_response(self, x: Array) -> Array:
+        """``C A^m x`` at the output constraint points (empty without output limits)."""
+        return self._CA_pow @ x if len(self._y_lo) else self._y_lo
 
     def qp(self, x: Array, u_prev: Array) -> tuple[Array, Array, Array, Array, Array]:
         """The QP for state ``x`` and last input ``u_prev``: ``(P, q, A, l, u)`` meaning
@@ -367,8 +353,8 @@ class LaguerreMpc:
         """Whether the first move of a solver iterate keeps u(k) within [u_min, top]."""
         if eta is None:
             return False
-        e = np.ascontiguousarray(eta, dtype=float)
-        return bool(np.all(np.isfinite(e))) and not _first_move(self.L0, e, u_prev, self.u_min, top, self._tol_span)[3]
+        e = np.asarray(eta, dtype=float)
+        return bool(np.all(np.isfinite(e))) and not _first_move(self.L0 @ e, u_prev, self.u_min, top, self._tol_span)[1]
 
     def solve(self, x: Array, u_prev: Array, u_max: Array | None = None) -> MpcSolution:
         """Optimal first move for augmented state ``x`` = [dx_m; y - r] and last input ``u_prev``.
@@ -378,7 +364,7 @@ class LaguerreMpc:
         x = np.ascontiguousarray(x, dtype=float)
         u_prev = np.ascontiguousarray(u_prev, dtype=float)
         eta, du, u_now, status, iters, dt, viol, excess = self.step(x, u_prev, u_max)
-        cost = _cost(eta, self.Omega, self.Psi, x)
+        cost = float(eta @ self.Omega @ eta + 2.0 * eta @ self.Psi @ x)
         return MpcSolution(du, u_now, eta, status, iters, dt, viol, cost, excess)
 
     def step(
@@ -393,17 +379,20 @@ class LaguerreMpc:
             top = self._top
             _upper_limit(np.ascontiguousarray(u_max, dtype=float), self.u_min, top)
         qv, lo, hi = self._q, self._lo, self._hi
-        _qp_vectors(self._psi2, x, u_prev, self.u_min, top, self._n_pts, self._CA_pow, self._y_lo, self._y_hi,
-                    qv, lo, hi)  # fmt: skip
+        np.dot(self._psi2, x, out=qv)  # q = 2 Psi x
+        _qp_bounds(u_prev, self.u_min, top, self._n_pts, self._free_response(x), self._y_lo, self._y_hi, lo, hi)
         eta, iters, status, dt = self.qp_solve(qv, lo, hi, u_prev, top)
-        eta, du, u_now, viol, excess = _first_move(self.L0, eta, u_prev, self.u_min, top, self._tol_span)
+        if not np.isfinite(eta).all():
+            eta = np.zeros(self.n_eta)
+        du = self.L0 @ eta
+        u_now, viol, excess = _first_move(du, u_prev, self.u_min, top, self._tol_span)
         return eta, du, u_now, status, iters, dt, viol, excess
 
     def qp_solve(self, qv: Array, lo: Array, hi: Array, u_prev: Array, top: Array) -> tuple[Array, int, str, float]:
-        """The QP with the vectors ``q``, ``l``, ``u`` (:func:`_qp_vectors`; ``u_prev`` and the
+        """The QP with the vectors ``q`` (= 2 Psi x), ``l``, ``u`` (:func:`_qp_bounds`; ``u_prev`` and the
         upper input limit ``top`` they were made with judge a solve stopped at the iteration cap):
-        ``(eta, iterations, status, solve_time_s)``; eta may be non-finite (:func:`_first_move`
-        replaces it), zeros when the solver gave none. The wall time of the solver's calls
+        ``(eta, iterations, status, solve_time_s)``; eta may be non-finite (the caller replaces it
+        by zeros), zeros when the solver gave none. The wall time of the solver's calls
         (perf_counter) is instrumentation."""
         t0 = time.perf_counter()
         if self._osqp is not None:

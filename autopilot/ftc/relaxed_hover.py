@@ -292,15 +292,24 @@ def axis_error(d_body: Array, n_bar: Array) -> Array:
     A kernel (numba): the dot products sum in order, as numpy's ``@`` on 3-vectors does."""
     c = d_body[0] * n_bar[0] + d_body[1] * n_bar[1] + d_body[2] * n_bar[2]
     c = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)  # clamp (NaN stays NaN)
-    perp = d_body - c * n_bar
+    perp = np.empty(3)
+    for i in range(3):
+        perp[i] = d_body[i] - c * n_bar[i]
     s = math.sqrt(perp[0] * perp[0] + perp[1] * perp[1] + perp[2] * perp[2])
     theta = math.atan2(s, c)
+    out = np.empty(3)
     if s < 1e-9:
         if c > 0.0:
             return perp
-        t0 = np.array([1.0, 0.0, -n_bar[0] / n_bar[2]])  # nu_basis(n_bar)[:, 0]
-        return theta * t0 / math.sqrt(t0[0] * t0[0] + t0[1] * t0[1] + t0[2] * t0[2])
-    return perp * (theta / s)
+        t0 = (1.0, 0.0, -n_bar[0] / n_bar[2])  # nu_basis(n_bar)[:, 0]
+        nt = math.sqrt(t0[0] * t0[0] + t0[1] * t0[1] + t0[2] * t0[2])
+        for i in range(3):
+            out[i] = theta * t0[i] / nt
+        return out
+    r = theta / s
+    for i in range(3):
+        out[i] = perp[i] * r
+    return out
 
 
 def nu_basis(n_bar: Array) -> Array:

@@ -38,7 +38,8 @@ import numpy.typing as npt
 from scipy.linalg import expm
 
 from autopilot.control_types import FlightState, PositionSetpoint
-from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName, _first_move, _qp_vectors
+from autopilot.estimator import _fma
+from autopilot.ftc.mpc import LaguerreMpc, MpcConfig, SolverName, _first_move, _qp_bounds
 from autopilot.ftc.relaxed_hover import (
     RelaxedHoverEquilibrium,
     SpinLinearModel,
@@ -188,18 +189,18 @@ def _frame_step(
     par: Array, ws: Array, int_pos: Array, f_hat: Array, f_bar: Array, n_bar: Array, omega_bar: Array,
     sched: Array, x_prev: Array, x_aug: Array, R: Array, quat: Quat, omega: Vec3, pos: Vec3, vel: Vec3,
     sp_pos: Vec3, sp_vel: Vec3, landing: bool, dt: float, tilt_scale: float, a_h_max: float,
-    integrate: bool, r_in_state: bool, qp: bool, psi2_all: Array, lims: Array, u_prev: Array, n_pts: int,
-    ca_pow: Array, y_lo: Array, y_hi: Array, qv: Array, lo: Array, hi: Array,
+    integrate: bool, r_in_state: bool, qp: bool, lims: Array, u_prev: Array, n_pts: int, y_lo: Array,
+    y_hi: Array, lo: Array, hi: Array,
 ) -> tuple[float, float, float, float, float, float, float, bool, int, bool]:  # fmt: skip
     """What :meth:`SpinController.update` computes before the QP, in one call: the outer loops,
     the attitude ``R`` (body -> NED, written into ``R``), the axis error ``nu``, the summed-force set
     point (spin-up boost, cap), the touchdown check, the MPC's augmented state (written into
     ``x_aug``; ``x_prev`` kept for the next frame), the scheduled model's index and, with ``qp``,
-    the QP's vectors ``qv``, ``lo``, ``hi`` for that model (``psi2_all[active]`` = its 2 Psi;
-    :func:`autopilot.ftc.mpc._qp_vectors`) with the upper force limit of a slow spin where it
-    applies. Returns ``(d_x, d_y, d_z, axis_error_deg, nu_x, nu_y, f_sum_des, landed, active,
-    slow)``. The state in ``ws`` (see ``_W_*``), ``int_pos`` updated in place; landed: nothing
-    after the touchdown check."""
+    the QP's bounds ``lo``, ``hi`` (:func:`autopilot.ftc.mpc._qp_bounds`; the spinning controller's
+    MPCs have input limits only) with the upper force limit of a slow spin where it applies.
+    Returns ``(d_x, d_y, d_z, axis_error_deg, nu_x, nu_y, f_sum_des, landed, active, slow)``. The
+    state in ``ws`` (see ``_W_*``), ``int_pos`` updated in place; landed: nothing after the
+    touchdown check."""
     d0, d1, d2, thrust_along = _outer_step(
         par, int_pos, pos, vel, sp_pos, sp_vel, landing, dt, tilt_scale, a_h_max, integrate
     )
@@ -223,8 +224,12 @@ def _frame_step(
         den = 1e-3
     f_sum_des = thrust_along / den
     # tilt compensation: only the part of the thrust along d lifts while the axis is off
-    n_world = np.dot(R, n_bar)  # BLAS, as numpy's R @ n_bar
-    nd = n_world[0] * d0 + n_world[1] * d1 + n_world[2] * d2
+    # R n_bar as numpy's R @ n_bar sums it (OpenBLAS's small dgemv on x86-64 with FMA: the middle
+    # product, the first fused onto it, then the last; checked against numpy on random matrices)
+    nw = np.empty(3)
+    for i in range(3):
+        nw[i] = _fma(R[i, 2], n_bar[2], _fma(R[i, 0], n_bar[0], R[i, 1] * n_bar[1]))
+    nd = nw[0] * d0 + nw[1] * d1 + nw[2] * d2
     err_deg = math.degrees(math.acos(_clamp(nd, -1.0, 1.0)))
     f_sum_des /= _clamp(nd, 0.5, 1.0)
     if par[_P_DESCENT] != 0.0:
@@ -262,7 +267,8 @@ def _frame_step(
     xm = np.empty(nx)
     _model_state(xm, omega, nu, omega_bar, f_hat, f_bar, nr)
     if ws[_W_X_PREV_SET] == 0.0:
-        x_prev[:] = xm
+        for i in range(nx):
+            x_prev[i] = xm[i]
         ws[_W_X_PREV_SET] = 1.0
     df_sum = 0.0
     for j in range(m):  # numpy's sum of a few: from 0, in order
@@ -272,7 +278,8 @@ def _frame_step(
     x_aug[nx] = nu[0]
     x_aug[nx + 1] = nu[1]
     x_aug[nx + 2] = df_sum - (f_sum_des - par[_P_F_BAR_SUM])
-    x_prev[:] = xm
+    for i in range(nx):
+        x_prev[i] = xm[i]
     # the first of the nearest scheduled spin fractions
     frac = abs(omega[2] / omega_bar[2]) if abs(omega_bar[2]) > 1e-6 else 1.0
     active = 0
@@ -287,7 +294,7 @@ def _frame_step(
     slow = opp > 0.0 and not abs(omega[2] / omega_bar[2]) >= opp
     if qp:
         top = lims[_L_TOP_SLOW] if slow else lims[_L_MAX]
-        _qp_vectors(psi2_all[active], x_aug, u_prev, lims[_L_MIN], top, n_pts, ca_pow, y_lo, y_hi, qv, lo, hi)
+        _qp_bounds(u_prev, lims[_L_MIN], top, n_pts, y_lo, y_lo, y_hi, lo, hi)
     return d0, d1, d2, err_deg, float(nu[0]), float(nu[1]), f_sum_des, False, active, slow
 
 
@@ -307,7 +314,8 @@ def _rotor_commands(
     """Forces [N] and speed commands [rad/s] of every rotor (the failed ones 0) from the
     controlled rotors' forces ``f_cmd``, into ``forces``/``speeds``; True when a controlled
     rotor's speed leaves [w_min, w_max] by more than 1e-6 of w_max."""
-    forces[:] = 0.0
+    for i in range(forces.size):
+        forces[i] = 0.0
     for k in range(controlled.size):
         forces[controlled[k]] = f_cmd[k]
     for i in range(forces.size):
@@ -326,18 +334,22 @@ def _rotor_commands(
 
 @numba.njit(cache=True)
 def _command_step(
-    l0: Array, eta: Array, u_prev: Array, lims: Array, slow: bool, f_bar: Array, f_hat: Array, alpha: float,
+    du: Array, eta: Array, u_prev: Array, lims: Array, slow: bool, f_bar: Array, f_hat: Array, alpha: float,
     controlled: IntArray, failed: IntArray, b: float, w_min: float, w_max: float, forces: Array, speeds: Array,
-) -> tuple[bool, float, bool]:  # fmt: skip
-    """After the QP, in one call: its first move (:func:`autopilot.ftc.mpc._first_move` on the
-    solver's ``eta``: u(k) = ``u_prev`` + L0 eta, judged against the limits), the move clipped
-    into [u_min, u_max] (the slow-spin upper limit while ``slow``; the last move kept if not
-    finite) becomes ``u_prev``; the commanded forces ``f_bar + u`` advance the force model
-    ``f_hat`` and give the rotors' forces and speeds (:func:`_rotor_commands`). Returns (the QP's
-    move outside its limits, by how much [N], a rotor speed outside its limits)."""
+) -> tuple[bool, bool, float, bool]:  # fmt: skip
+    """After the QP, in one call: its first move ``du`` (= L0 eta; :func:`autopilot.ftc.mpc._first_move`:
+    u(k) = ``u_prev + du``, judged against the limits), clipped into [u_min, u_max] (the slow-spin
+    upper limit while ``slow``; the last move kept if not finite), becomes ``u_prev``; the
+    commanded forces ``f_bar + u`` advance the force model ``f_hat`` and give the rotors' forces
+    and speeds (:func:`_rotor_commands`). Returns (done, the QP's move outside its limits, by how
+    much [N], a rotor speed outside its limits); not done (nothing changed) when the solver's
+    ``eta`` is not finite: the caller then gives the move of ``eta = 0``."""
+    for j in range(eta.size):
+        if not math.isfinite(eta[j]):
+            return False, False, 0.0, False
     u_min = lims[_L_MIN]
     top = lims[_L_TOP_SLOW] if slow else lims[_L_MAX]
-    _, _, u_now, viol, excess = _first_move(l0, eta, u_prev, u_min, top, lims[_L_TOL])
+    u_now, viol, excess = _first_move(du, u_prev, u_min, top, lims[_L_TOL])
     u_hi = lims[_L_HI_SLOW] if slow else lims[_L_MAX]
     m = u_now.size
     u = np.empty(m)
@@ -349,11 +361,13 @@ def _command_step(
         x = x if (x <= hi or x != x) else hi
         u[j] = x
         finite = finite and math.isfinite(x)
-    if finite:
-        u_prev[:] = u
-    f_cmd = f_bar + u_prev
+    f_cmd = np.empty(m)
+    for j in range(m):
+        if finite:
+            u_prev[j] = u[j]
+        f_cmd[j] = f_bar[j] + u_prev[j]
     _force_model(f_hat, f_cmd, alpha)
-    return viol, excess, _rotor_commands(f_cmd, controlled, failed, b, w_min, w_max, forces, speeds)
+    return True, viol, excess, _rotor_commands(f_cmd, controlled, failed, b, w_min, w_max, forces, speeds)
 
 
 @dataclass(frozen=True)
@@ -602,10 +616,10 @@ class SpinController:
         # the force-deviation limits by row (_L_*) and the QP's vectors for every scheduled model
         # (they share the Laguerre functions, limits and constraint points: one config)
         mpc0 = self._mpcs[0]
+        assert len(mpc0._y_lo) == 0  # input limits only: the frame kernel makes the bounds without a free response
         slow = self._u_top_slow if self._u_top_slow is not None else self._u_max
         self._lims = np.array([mpc0.u_min, mpc0.u_max, np.maximum(slow, mpc0.u_min), slow, mpc0._tol_span], dtype=float)
         par[_P_OPP_FRAC] = config.spinup_opp_frac if self._u_top_slow is not None else 0.0
-        self._psi2_all = np.ascontiguousarray(np.stack([mp._psi2 for mp in self._mpcs]))
         self._l0 = mpc0.L0
         self._qv, self._lo, self._hi = np.zeros(mpc0.n_eta), np.zeros(len(mpc0._lo)), np.zeros(len(mpc0._hi))
 
@@ -716,8 +730,8 @@ class SpinController:
             self._sched_arr, self._x_prev, self._x_aug, self._R,
             (float(q[0]), float(q[1]), float(q[2]), float(q[3])), omega, _floats3(state.pos_ned_m),
             _floats3(state.vel_ned_m_s), sp_pos, sp_vel, bool(sp.landing), dt, self._tilt_scale, a_h_max,
-            not flying, self._r_in_state, not flying, self._psi2_all, self._lims, self._u_prev, mpc0._n_pts,
-            mpc0._CA_pow, mpc0._y_lo, mpc0._y_hi, self._qv, self._lo, self._hi,
+            not flying, self._r_in_state, not flying, self._lims, self._u_prev, mpc0._n_pts, mpc0._y_lo,
+            mpc0._y_hi, self._lo, self._hi,
         )  # fmt: skip
         d = (d0, d1, d2)
         if landed:
@@ -741,14 +755,20 @@ class SpinController:
         if plan is not None:
             self._plan_k += 1  # counts the post-plan frames (tilt ramp, acceleration limit)
         lims = self._lims
+        qv = self._qv
+        np.dot(mpc._psi2, self._x_aug, out=qv)  # q = 2 Psi x (numpy's BLAS call, as LaguerreMpc.step)
         eta, _, status, solve_s = mpc.qp_solve(
-            self._qv, self._lo, self._hi, self._u_prev, lims[_L_TOP_SLOW] if slow else lims[_L_MAX]
+            qv, self._lo, self._hi, self._u_prev, lims[_L_TOP_SLOW] if slow else lims[_L_MAX]
         )
-        viol, excess, viol_w = _command_step(
-            self._l0, eta, self._u_prev, lims, slow, self._f_bar, self._f_hat, alpha, self._ctrl_idx,
-            self._failed_idx, v.thrust_coeff_n_s2, v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s,
-            self._forces, self._speeds,
+        du = self._l0 @ eta
+        args = (
+            self._u_prev, lims, slow, self._f_bar, self._f_hat, alpha, self._ctrl_idx, self._failed_idx,
+            v.thrust_coeff_n_s2, v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s, self._forces, self._speeds,
         )  # fmt: skip
+        done, viol, excess, viol_w = _command_step(du, eta, *args)
+        if not done:  # the solver gave a non-finite eta: the move of eta = 0
+            eta = np.zeros(mpc.n_eta)
+            done, viol, excess, viol_w = _command_step(self._l0 @ eta, eta, *args)
         return self._output(d, solve_s, status, viol or viol_w, err_deg, excess, f_sum_des)
 
     def _plan_key(self) -> tuple[object, ...]:
