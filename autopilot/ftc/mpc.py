@@ -266,7 +266,8 @@ class LaguerreMpc:
         l0, u0 = self._bounds(np.zeros(self.A.shape[0]), np.zeros(p))
         self._P = P
         self._l0, self._u0 = l0, u0
-        self._warm: tuple[Array, Array] | None = None  # the last OSQP solution (x, y), for a copy
+        self._warm: tuple[Array, Array] | None = None  # the last OSQP solution (x, y), for a copy (OSQP < 1)
+        self._solved = False  # OSQP 1.x: a solve was made (its solution is read from the solver by a copy)
         if config.solver == "osqp":
             self._osqp = self._make_osqp()
         elif config.solver == "hildreth":
@@ -304,6 +305,7 @@ class LaguerreMpc:
         new._q, new._lo, new._hi = np.zeros_like(self._q), np.zeros_like(self._lo), np.zeros_like(self._hi)
         new._top = np.zeros_like(self._top)
         new._warm = None
+        new._solved = False
         new._osqp = new._make_osqp() if self._osqp is not None else None
         new._hild = None
         if self._hild is not None:
@@ -323,8 +325,13 @@ class LaguerreMpc:
             if k != "_osqp":
                 setattr(new, k, copy.deepcopy(v, memo))
         new._osqp = None
+        new._solved = False
         if self._osqp is not None:
             new._osqp = new._make_osqp()
+            if self._solved:  # OSQP 1.x: the last solution is read from the solver
+                sol = self._osqp._solver.solution
+                if sol.x is not None and sol.y is not None:
+                    new._warm = (np.array(sol.x, dtype=float), np.array(sol.y, dtype=float))
             if new._warm is not None:
                 new._osqp.warm_start(x=new._warm[0], y=new._warm[1])
         return new
@@ -417,7 +424,11 @@ class LaguerreMpc:
                     x_sol = sol.x
                 dt = time.perf_counter() - t0
                 status = str(info.status)
-                y_sol = sol.y
+                # the solution stays in the solver: a copy's warm start reads it there (__deepcopy__)
+                self._solved = True
+                if x_sol is None:
+                    return np.zeros(self.n_eta), iters, status, dt
+                return np.ascontiguousarray(x_sol, dtype=float), iters, status, dt
             else:
                 self._osqp.update(q=qv, l=lo, u=hi)
                 res = self._osqp.solve(**_NO_RAISE)
