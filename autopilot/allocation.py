@@ -38,7 +38,6 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import linprog
 
 from autopilot.control_types import WrenchSetpoint
 from ftc_common.vehicle import VehicleParams, effectiveness_matrix
@@ -92,7 +91,10 @@ class Allocator:
         self._w_min = model.rotor_speed_min_rad_s
         self._w_max = model.rotor_speed_max_rad_s
         self._ones = (1.0,) * self._n
+        self.n = self._n
+        self.u_min, self.u_max, self.w_max = self._u_min, self._u_max, self._w_max  # (the fused kernels' arguments)
         self._out = np.zeros(2 * self._n + 6)  # the kernel's output buffer (see _allocate_kernel)
+        self.out = self._out
         self._key: tuple[float, ...] | None = None
         self._setup: _Setup = self._build(np.ones(self._n))
         self._key = self._ones
@@ -120,6 +122,10 @@ class Allocator:
             active_idx=np.flatnonzero(active).astype(np.int64),
             yaw_ctrl=bool(np.any(np.abs(c) > _EPS)),
         )
+
+    def setup(self, effectiveness: Sequence[float] | None) -> _Setup:
+        """The kernel's matrices for ``effectiveness`` (as :meth:`allocate`), built on a change."""
+        return self._get_setup(effectiveness)
 
     def _get_setup(self, effectiveness: Sequence[float] | None) -> _Setup:
         if effectiveness is None:
@@ -404,6 +410,8 @@ def yaw_feasibility_threshold(model: VehicleParams, rotor: int) -> float:
     bounds[rotor] = (0.0, u_max / scale)
     cost = np.zeros(n + 1)
     cost[n] = 1.0
+    from scipy.optimize import linprog  # (lazy: 0.2-0.5 s of import that a flight never needs)
+
     res = linprog(cost, A_ub=a_ub, b_ub=np.zeros(2), A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
     if not res.success:
         return 1.0

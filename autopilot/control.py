@@ -16,12 +16,14 @@ Cascade (all pure, ``dt`` in seconds passed in):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 import numpy.typing as npt
 
+from autopilot.allocation import Allocator, _allocate_kernel
 from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
 
@@ -445,29 +447,48 @@ def _position_step(
     return q_sp, thrust, vsp, (ix, iy, iz)
 
 
+# PositionController workspace: the gains (:class:`PositionGains` order, 12), the velocity
+# integrators x, y, z [m/s^2], the set point's numbers (position 3, velocity feed-forward 3,
+# acceleration feed-forward 3, yaw 1), the mass [kg]; the frame kernel's outputs: the velocity
+# set point [m/s], the attitude set point (4), the thrust [N], the rate set point [rad/s], the
+# torque [N m]
+_PW_G, _PW_INT, _PW_SP_POS, _PW_SP_VEL, _PW_SP_ACC, _PW_SP_YAW, _PW_MASS = 0, 12, 15, 18, 21, 24, 25
+_PW_VSP, _PW_QSP, _PW_THRUST, _PW_RATE, _PW_TORQUE, _PW_SIZE = 26, 29, 33, 34, 37, 40
+
+
 class PositionController:
-    """Position/velocity cascade producing an attitude setpoint and a collective thrust."""
+    """Position/velocity cascade producing an attitude setpoint and a collective thrust (gains,
+    integrators, the set point flown and the kernel's outputs in one flat workspace, layout
+    ``_PW_*``)."""
 
     def __init__(self, gains: PositionGains, model: VehicleParams) -> None:
         self.model = model
-        self.int_xy = [0.0, 0.0]
-        self.int_z = 0.0
-        self.vel_sp: Vec3 = (0.0, 0.0, 0.0)
+        self._pw = np.zeros(_PW_SIZE)
+        self._pw[_PW_MASS] = model.mass_kg
         self._sp_last: PositionSetpoint | None = None
-        self._sp_f: tuple[Vec3, Vec3, Vec3, float] = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
         self.set_gains(gains)
 
     def set_gains(self, g: PositionGains) -> None:
         self.gains = g
-        self._g = (
-            float(g.xy_p), float(g.xy_vel_p), float(g.xy_vel_i), float(g.xy_vel_d), float(g.z_p), float(g.z_vel_p),
-            float(g.z_vel_i), float(g.xy_vel_max_m_s), float(g.z_vel_max_up_m_s), float(g.z_vel_max_dn_m_s),
-            float(g.acc_hor_max_m_s2), float(g.tilt_max_rad),
+        self._pw[_PW_G : _PW_G + 12] = (
+            g.xy_p, g.xy_vel_p, g.xy_vel_i, g.xy_vel_d, g.z_p, g.z_vel_p, g.z_vel_i, g.xy_vel_max_m_s,
+            g.z_vel_max_up_m_s, g.z_vel_max_dn_m_s, g.acc_hor_max_m_s2, g.tilt_max_rad,
         )  # fmt: skip
 
     def reset(self) -> None:
-        self.int_xy = [0.0, 0.0]
-        self.int_z = 0.0
+        self._pw[_PW_INT : _PW_INT + 3] = 0.0
+
+    @property
+    def integrators(self) -> Vec3:
+        """The velocity loops' integrators x, y, z [m/s^2, NED]."""
+        i = self._pw[_PW_INT : _PW_INT + 3].tolist()
+        return (i[0], i[1], i[2])
+
+    @property
+    def vel_sp(self) -> Vec3:
+        """The velocity set point of the last step [m/s, NED]."""
+        v = self._pw[_PW_VSP : _PW_VSP + 3].tolist()
+        return (v[0], v[1], v[2])
 
     def velocity_setpoint(self, state: FlightState, sp: PositionSetpoint) -> Vec3:
         g = self.gains
@@ -476,87 +497,131 @@ class PositionController:
             sp.vel_ff_ned_m_s,
         )  # fmt: skip
 
-    def _sp_floats(self, sp: PositionSetpoint) -> tuple[Vec3, Vec3, Vec3, float]:
-        """The set point's numbers as floats for the kernels (a set point given in integers
-        would compile another variant), kept while the same set point record comes again."""
+    def _load_sp(self, sp: PositionSetpoint) -> None:
+        """The set point's numbers into the workspace, while the same set point record comes
+        again only once."""
         if sp is not self._sp_last:
-            sx, sy, sz = sp.pos_ned_m
-            fx, fy, fz = sp.vel_ff_ned_m_s
-            ax, ay, az = sp.acc_ff_ned_m_s2
-            self._sp_f = (
-                (float(sx), float(sy), float(sz)), (float(fx), float(fy), float(fz)),
-                (float(ax), float(ay), float(az)), float(sp.yaw_rad),
-            )  # fmt: skip
+            pw = self._pw
+            pw[_PW_SP_POS : _PW_SP_POS + 3] = sp.pos_ned_m
+            pw[_PW_SP_VEL : _PW_SP_VEL + 3] = sp.vel_ff_ned_m_s
+            pw[_PW_SP_ACC : _PW_SP_ACC + 3] = sp.acc_ff_ned_m_s2
+            pw[_PW_SP_YAW] = sp.yaw_rad
             self._sp_last = sp
-        return self._sp_f
 
     def update(self, state: FlightState, sp: PositionSetpoint, dt: float) -> AttitudeSetpoint:
         """Acceleration demand -> (attitude setpoint, thrust [N]) for the current heading goal."""
-        ix = self.int_xy
-        sp_pos, sp_vel, sp_acc, yaw = self._sp_floats(sp)
-        q_sp, thrust, self.vel_sp, integ = _position_step(
-            self._g, state.pos_ned_m, state.vel_ned_m_s, state.quat_wxyz, sp_pos, sp_vel, sp_acc, yaw,
-            (ix[0], ix[1], self.int_z), dt, self.model.mass_kg,
-        )  # fmt: skip
-        ix[0], ix[1], self.int_z = integ
-        return AttitudeSetpoint(q_sp, thrust)
+        self._load_sp(sp)
+        pw = self._pw
+        _position_kernel(pw, _floats3(state.pos_ned_m), _floats3(state.vel_ned_m_s), _quat(state.quat_wxyz), float(dt))
+        r = pw.tolist()
+        return AttitudeSetpoint((r[_PW_QSP], r[_PW_QSP + 1], r[_PW_QSP + 2], r[_PW_QSP + 3]), r[_PW_THRUST])
 
-    def update_cascade(
-        self, state: FlightState, sp: PositionSetpoint, dt: float, att: AttitudeController, rate: RateController
-    ) -> tuple[Quat, float, WrenchSetpoint, Vec3]:
-        """:meth:`update`, then :func:`nominal_wrench` on its set point (no override), in one
-        kernel call: (attitude set point, thrust [N], wrench, rate set point [rad/s])."""
-        ix = self.int_xy
-        sp_pos, sp_vel, sp_acc, yaw = self._sp_floats(sp)
-        q_sp, thrust, self.vel_sp, integ, rate_sp, torque = _cascade_step(
-            True, self._g, state.pos_ned_m, state.vel_ned_m_s, _quat(state.quat_wxyz), sp_pos, sp_vel, sp_acc, yaw,
-            (ix[0], ix[1], self.int_z), float(dt), self.model.mass_kg, att._w, rate._w, _QUAT1, 0.0, 0.0,
-            _floats3(state.omega_frd_rad_s),
+    def update_allocate(
+        self,
+        state: FlightState,
+        sp: PositionSetpoint,
+        dt: float,
+        att: AttitudeController,
+        rate: RateController,
+        alloc: Allocator,
+        effectiveness: Sequence[float] | None = None,
+    ) -> tuple[Quat, float, Vec3, Vec3, tuple[float, ...], tuple[float, ...], bool]:
+        """:meth:`update`, then :func:`nominal_wrench` on its set point (no override), then
+        ``alloc``'s allocation of that wrench (:meth:`Allocator.allocate_commands`, yaw kept when
+        feasible, ``effectiveness`` as there), in one kernel call: (attitude set point, thrust [N],
+        torque [N m], rate set point [rad/s], rotor speed commands [rad/s], the same over
+        w_max, yaw sacrificed)."""
+        self._load_sp(sp)
+        pw = self._pw
+        st = alloc.setup(effectiveness)
+        out = alloc.out
+        _cascade_allocate(
+            pw, att._w, rate._w, state.pos_ned_m, state.vel_ned_m_s, _quat(state.quat_wxyz),
+            _floats3(state.omega_frd_rad_s), float(dt), st.p3, st.c, st.active_idx, st.e_eff, alloc.u_min,
+            alloc.u_max, alloc.w_max, st.yaw_ctrl, out,
         )  # fmt: skip
-        ix[0], ix[1], self.int_z = integ
-        return q_sp, thrust, WrenchSetpoint(thrust, torque), rate_sp
+        r = pw.tolist()
+        v = out.tolist()
+        n = alloc.n
+        return (
+            (r[_PW_QSP], r[_PW_QSP + 1], r[_PW_QSP + 2], r[_PW_QSP + 3]),
+            r[_PW_THRUST],
+            (r[_PW_TORQUE], r[_PW_TORQUE + 1], r[_PW_TORQUE + 2]),
+            (r[_PW_RATE], r[_PW_RATE + 1], r[_PW_RATE + 2]),
+            tuple(v[:n]),
+            tuple(v[n : 2 * n]),
+            v[2 * n + 5] > 0.5,
+        )
 
 
 @numba.njit(cache=True)
-def _cascade_step(
-    with_position: bool,
-    g: tuple[float, float, float, float, float, float, float, float, float, float, float, float],
+def _position_kernel(pw: Array, pos: Vec3, vel: Vec3, quat: Quat, dt: float) -> None:
+    """:func:`_position_step` on the workspace ``pw`` (layout ``_PW_*``: gains, integrators and
+    set point in; the integrators, velocity set point, attitude set point and thrust out)."""
+    g = (
+        pw[0], pw[1], pw[2], pw[3], pw[4], pw[5], pw[6], pw[7], pw[8], pw[9], pw[10], pw[11],
+    )  # fmt: skip
+    q_sp, thrust, vsp, integ = _position_step(
+        g, pos, vel, quat, (pw[_PW_SP_POS], pw[_PW_SP_POS + 1], pw[_PW_SP_POS + 2]),
+        (pw[_PW_SP_VEL], pw[_PW_SP_VEL + 1], pw[_PW_SP_VEL + 2]),
+        (pw[_PW_SP_ACC], pw[_PW_SP_ACC + 1], pw[_PW_SP_ACC + 2]), pw[_PW_SP_YAW],
+        (pw[_PW_INT], pw[_PW_INT + 1], pw[_PW_INT + 2]), dt, pw[_PW_MASS],
+    )  # fmt: skip
+    for i in range(3):
+        pw[_PW_INT + i] = integ[i]
+        pw[_PW_VSP + i] = vsp[i]
+    for i in range(4):
+        pw[_PW_QSP + i] = q_sp[i]
+    pw[_PW_THRUST] = thrust
+
+
+@numba.njit(cache=True)
+def _cascade_allocate(
+    pw: Array,
+    att_w: Array,
+    rate_w: Array,
     pos: Vec3,
     vel: Vec3,
     quat: Quat,
-    sp_pos: Vec3,
-    sp_vel_ff: Vec3,
-    sp_acc_ff: Vec3,
-    sp_yaw: float,
-    integ: Vec3,
-    dt: float,
-    mass: float,
-    att_w: Array,
-    rate_w: Array,
-    q_sp: Quat,
-    thrust: float,
-    yawrate_ff: float,
     omega: Vec3,
-) -> tuple[Quat, float, Vec3, Vec3, Vec3, Vec3]:
-    """The nominal cascade in one call: with ``with_position`` the position/velocity loops
-    (:func:`_position_step`) make the attitude set point and thrust (``q_sp``, ``thrust`` and
-    ``yawrate_ff`` are then unused: no feed-forward), else they are ``q_sp`` and ``thrust``;
-    then the attitude and rate loops on it. Returns (attitude set point, thrust [N], velocity set
-    point [m/s], the velocity integrators, rate set point [rad/s], torque [N m]); without the
-    position loops the velocity set point and integrators are ``sp_vel_ff`` and ``integ`` as given."""
-    vsp = sp_vel_ff
-    if with_position:
-        q_sp, thrust, vsp, integ = _position_step(
-            g, pos, vel, quat, sp_pos, sp_vel_ff, sp_acc_ff, sp_yaw, integ, dt, mass
-        )
-        yawrate_ff = 0.0
+    dt: float,
+    p3: Array,
+    c: Array,
+    active_idx: npt.NDArray[np.int64],
+    e_eff: Array,
+    u_lo: float,
+    u_hi: float,
+    w_max: float,
+    yaw_ctrl: bool,
+    out: Array,
+) -> None:
+    """The nominal frame's control in one call: the position/velocity loops
+    (:func:`_position_kernel` on ``pw``), the attitude and rate loops on their set point
+    (``att_w``, ``rate_w``; rate set point and torque into ``pw``), then the allocation of that
+    wrench (``allocation._allocate_kernel``, yaw kept when feasible) into ``out``."""
+    _position_kernel(pw, pos, vel, quat, dt)
+    q_sp = (pw[_PW_QSP], pw[_PW_QSP + 1], pw[_PW_QSP + 2], pw[_PW_QSP + 3])
+    rate_sp, torque = _attitude_cascade(att_w, rate_w, quat, q_sp, 0.0, omega, dt)
+    for i in range(3):
+        pw[_PW_RATE + i] = rate_sp[i]
+        pw[_PW_TORQUE + i] = torque[i]
+    _allocate_kernel(
+        p3, c, active_idx, e_eff, pw[_PW_THRUST], torque[0], torque[1], torque[2], u_lo, u_hi, w_max, True, yaw_ctrl,
+        out,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _attitude_cascade(
+    att_w: Array, rate_w: Array, quat: Quat, q_sp: Quat, yawrate_ff: float, omega: Vec3, dt: float
+) -> tuple[Vec3, Vec3]:
+    """The attitude and rate loops in one call (``att_w``, ``rate_w``: their workspaces):
+    (rate set point [rad/s], torque [N m]) for the attitude set point ``q_sp``."""
     rate_sp = _attitude_rates(att_w, quat, q_sp, dt, yawrate_ff)
     _, torque = _rate_torques(rate_w, rate_sp, omega, dt, -1, 0.0)
-    return q_sp, thrust, vsp, integ, rate_sp, torque
+    return rate_sp, torque
 
 
-_NO_GAINS = (0.0,) * 12  # the position loops' arguments when the cascade starts at the attitude
-_Z3: Vec3 = (0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -582,11 +647,10 @@ def nominal_wrench(
 ) -> tuple[WrenchSetpoint, Vec3]:
     """Attitude setpoint -> (wrench for the allocator, rate setpoint)."""
     if override is None:  # the usual frame: both loops in one kernel call
-        _, _, _, _, rate_sp, torque = _cascade_step(
-            False, _NO_GAINS, _Z3, _Z3, _quat(state.quat_wxyz), _Z3, _Z3, _Z3, 0.0, _Z3, float(dt), 0.0, att._w,
-            rate._w, _quat(att_sp.quat_wxyz), float(att_sp.thrust_n), float(att_sp.yawrate_ff_rad_s),
-            _floats3(state.omega_frd_rad_s),
-        )  # fmt: skip
+        rate_sp, torque = _attitude_cascade(
+            att._w, rate._w, _quat(state.quat_wxyz), _quat(att_sp.quat_wxyz), float(att_sp.yawrate_ff_rad_s),
+            _floats3(state.omega_frd_rad_s), float(dt),
+        )
         return WrenchSetpoint(att_sp.thrust_n, torque), rate_sp
     rate_sp = att.update(state.quat_wxyz, att_sp.quat_wxyz, dt, att_sp.yawrate_ff_rad_s)
     rate_override = None

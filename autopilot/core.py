@@ -166,7 +166,8 @@ class Autopilot:
         self.detector = RotorFaultDetector(model, self._fdi_config())
         self.attitude_fd = AttitudeFailureDetector(self._attitude_fd_config())
         self.attitude_failure = False
-        self.fault_status: FaultStatus | None = None
+        self._fs: FaultStatus | None = None  # the rotor detector's last status (built when read)
+        self._fs_src: RotorFaultDetector | None = None  # the detector that made it
         self.sensor_fdi = SensorFaultDetector(self._sensor_fdi_config())
         self.trust: SensorTrust = TRUST_ALL
         self._pos_loss_us: int | None = None  # when GPS was declared faulty (position failsafe clock)
@@ -188,7 +189,8 @@ class Autopilot:
         self.effectiveness: tuple[float, ...] = (1.0,) * model.n_rotors
         self.failed: tuple[bool, ...] = (False,) * model.n_rotors
         self.controller = "nominal"
-        self.wrench = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
+        self._wrench: WrenchSetpoint | None = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
+        self._wrench_raw: tuple[float, tuple[float, float, float]] = (0.0, (0.0, 0.0, 0.0))
         self.rate_sp = (0.0, 0.0, 0.0)
         self._att_sp: AttitudeSetpoint | None = None
         self._att_sp_raw: tuple[tuple[float, float, float, float], float] | None = None
@@ -211,6 +213,25 @@ class Autopilot:
         self._tune_gains_flown: Gains | None = None
         self.tune_abort = False
         self.tune_hold: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def fault_status(self) -> FaultStatus | None:
+        """The rotor fault detector's status after its last step (None before the first),
+        built when read."""
+        if self._fs is None and self._fs_src is not None:
+            self._fs = self._fs_src.status()
+        return self._fs
+
+    @property
+    def wrench(self) -> WrenchSetpoint:
+        """The wrench set point of the last frame (thrust [N], FRD torques [N m]; built when read)."""
+        if self._wrench is None:
+            self._wrench = WrenchSetpoint(*self._wrench_raw)
+        return self._wrench
+
+    @wrench.setter
+    def wrench(self, value: WrenchSetpoint) -> None:
+        self._wrench = value
 
     @property
     def att_sp(self) -> AttitudeSetpoint | None:
@@ -896,23 +917,29 @@ class Autopilot:
             self._detect(imu)
             return ActuatorCommand(t, self.controls, True)
         att_tgt = self.offboard.attitude if self.commander.mode == Px4Mode.OFFBOARD else None
-        if att_tgt is not None:  # offboard attitude or body rates, plus thrust
-            thrust_max = self.model.n_rotors * self.model.rotor_force_max_n
-            self.att_sp, self.wrench, self.rate_sp = attitude_wrench(
-                att_tgt, state, self.att_ctrl, self.rate_ctrl, thrust_max, dt
-            )
-        elif self.tuner is None:  # the usual frame: the position, attitude and rate loops in one call
-            q_sp, thrust, self.wrench, self.rate_sp = self.pos_ctrl.update_cascade(
-                state, sp, dt, self.att_ctrl, self.rate_ctrl
+        eff = self.effectiveness if self.controller == "ftc_partial" else None
+        if att_tgt is None and self.tuner is None:
+            # the usual frame: the position, attitude and rate loops and the allocation in one call
+            q_sp, thrust, torque, self.rate_sp, self.speed_cmd, self.controls, yaw_sacrificed = (
+                self.pos_ctrl.update_allocate(state, sp, dt, self.att_ctrl, self.rate_ctrl, self.allocator, eff)
             )
             self._att_sp_raw = (q_sp, thrust)
             self._att_sp = None  # built when read (:attr:`att_sp`)
+            self._wrench_raw = (thrust, torque)
+            self._wrench = None  # built when read (:attr:`wrench`)
         else:
-            self.att_sp = self.pos_ctrl.update(state, sp, dt)
-            override = self._autotune_step(state)
-            self.wrench, self.rate_sp = nominal_wrench(self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override)
-        eff = self.effectiveness if self.controller == "ftc_partial" else None
-        self.speed_cmd, self.controls, yaw_sacrificed = self.allocator.allocate_commands(self.wrench, eff)
+            if att_tgt is not None:  # offboard attitude or body rates, plus thrust
+                thrust_max = self.model.n_rotors * self.model.rotor_force_max_n
+                self.att_sp, self.wrench, self.rate_sp = attitude_wrench(
+                    att_tgt, state, self.att_ctrl, self.rate_ctrl, thrust_max, dt
+                )
+            else:
+                self.att_sp = self.pos_ctrl.update(state, sp, dt)
+                override = self._autotune_step(state)
+                self.wrench, self.rate_sp = nominal_wrench(
+                    self.att_sp, state, self.att_ctrl, self.rate_ctrl, dt, override
+                )
+            self.speed_cmd, self.controls, yaw_sacrificed = self.allocator.allocate_commands(self.wrench, eff)
         if yaw_sacrificed and self.controller == "ftc_partial" and "yaw_given_up" not in self.extra:
             self.extra["yaw_given_up"] = 1.0
             self.say(Severity.WARNING, "FTC: yaw authority insufficient, yaw sacrificed")
@@ -953,15 +980,21 @@ class Autopilot:
             # (or looking odd on this frame) its residual would be the sensor's, not a rotor's.
             # A non-finite sample freezes it (the motor model still follows the commands).
             gyro = (math.nan, math.nan, math.nan)
-        fs = self.detector.update(imu.time_us, gyro, imu.accel_frd_m_s2, self.speed_cmd, in_air)
-        self.fault_status = fs
+        det = self.detector
+        det.step(imu.time_us, gyro, imu.accel_frd_m_s2, self.speed_cmd, in_air)
+        self._fs_src = det
+        self._fs = None  # the step's FaultStatus: built when read (:attr:`fault_status`)
+        lams = det.lam
         extra = self.extra
-        for key, lam in zip(self._lam_keys, fs.effectiveness_est, strict=True):
+        for key, lam in zip(self._lam_keys, lams, strict=True):
             extra[key] = lam
-        if any(fs.failed):
-            self.effectiveness = tuple(
-                max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(fs.effectiveness_est, fs.failed, strict=True)
-            )
+        if not det.any_failed:
+            return
+        fs = self.fault_status
+        assert fs is not None
+        self.effectiveness = tuple(
+            max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(fs.effectiveness_est, fs.failed, strict=True)
+        )
         for i in fs.newly_detected:
             self._on_failure(i, fs)
         if self.spin is None and self.controller == "ftc_partial":

@@ -36,7 +36,6 @@ Vec3 = tuple[float, float, float]
 BARO_OFFSET_TAU_S = 5.0  # time constant of the baro-to-GPS height offset learned in flight [s]
 Array = npt.NDArray[np.float64]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
-_NO_WORKSPACE = np.zeros(0)  # the frame kernel's workspace when it does not predict
 
 
 @intrinsic
@@ -207,40 +206,44 @@ def _attitude_step(
 
 # the position filter's flat workspace (one array: one argument of the frame's kernel): offsets
 _WX, _WPXY, _WPZ, _WF, _WQ, _WA, _WKIN, _W_SIZE = 0, 9, 18, 27, 36, 45, 48, 51
+# the attitude filter's flat workspace: its state (attitude, gyro bias [rad/s]), its gains
+# (:class:`AttitudeGains` and the accelerometer weight's scale) and the kernel's outputs (the
+# bias-corrected rates [rad/s], the magnetometer heading error [rad], magnetometer used 1/0)
+_AQ, _AB, _AW_ACC, _AW_SCALE, _AW_MAG, _AW_DECL, _AW_GB, _AW_GB_MAX = 0, 4, 7, 8, 9, 10, 11, 12
+_AR, _AYAW, _AMAG, _A_SIZE = 13, 16, 17, 18
+# _estimate_step's flags
+_F_ACCEL, _F_MAG, _F_LEARN, _F_PREDICT = 1, 2, 4, 8
 
 
 @numba.njit(cache=True)
-def _estimate_step(
-    q: Quat,
-    bias: Vec3,
-    dt: float,
-    gyro: Vec3,
-    use_accel: bool,
-    accel: Vec3,
-    use_mag: bool,
-    mag: Vec3,
-    kin_accel_ned: Vec3,
-    w_acc: float,
-    acc_weight_scale: float,
-    w_mag: float,
-    mag_declination_rad: float,
-    learn_bias: bool,
-    w_gyro_bias: float,
-    gyro_bias_max_rad_s: float,
-    predict: bool,
-    f_frd: Vec3,
-    w: Array,
-) -> tuple[Quat, Vec3, Vec3, float, bool]:
-    """The estimator's frame in one call: the attitude filter step (:func:`_attitude_step`,
-    same returns) and, if ``predict``, the position filter's prediction with the specific force
-    ``f_frd`` [m/s^2, body] rotated by the new attitude, plus gravity (:func:`_kf_predict` on
-    the workspace ``w``, layout ``_W*``)."""
-    out = _attitude_step(
-        q, bias, dt, gyro, use_accel, accel, use_mag, mag, kin_accel_ned, w_acc, acc_weight_scale, w_mag,
-        mag_declination_rad, learn_bias, w_gyro_bias, gyro_bias_max_rad_s,
+def _estimate_step(aw: Array, dt: float, gyro: Vec3, accel: Vec3, mag: Vec3, flags: int, f_frd: Vec3, w: Array) -> None:
+    """The estimator's frame in one call, in place: the attitude filter step
+    (:func:`_attitude_step`) on the attitude workspace ``aw`` (layout ``_A*``: the new attitude,
+    bias and the outputs are written back; ``flags``: ``_F_*``, the accelerometer and the
+    magnetometer used, the bias learned) against the kinematic acceleration ``w[_WKIN:]``
+    [m/s^2, NED] and, with ``_F_PREDICT``, the position filter's prediction with the specific
+    force ``f_frd`` [m/s^2, body] rotated by the new attitude, plus gravity (:func:`_kf_predict`
+    on the position workspace ``w``, layout ``_W*``)."""
+    q = (aw[_AQ], aw[_AQ + 1], aw[_AQ + 2], aw[_AQ + 3])
+    bias = (aw[_AB], aw[_AB + 1], aw[_AB + 2])
+    kin = (w[_WKIN], w[_WKIN + 1], w[_WKIN + 2])
+    learn = flags & _F_LEARN != 0
+    qn, bn, rates, yaw_err, mag_used = _attitude_step(
+        q, bias, dt, gyro, flags & _F_ACCEL != 0, accel, flags & _F_MAG != 0, mag, kin, aw[_AW_ACC], aw[_AW_SCALE],
+        aw[_AW_MAG], aw[_AW_DECL], learn, aw[_AW_GB], aw[_AW_GB_MAX],
     )  # fmt: skip
-    if predict:
-        a_w = quat_rotate(out[0], f_frd)
+    for i in range(4):
+        aw[_AQ + i] = qn[i]
+    if learn:
+        for i in range(3):
+            aw[_AB + i] = bn[i]
+    for i in range(3):
+        aw[_AR + i] = rates[i]
+    if mag_used:
+        aw[_AYAW] = yaw_err
+    aw[_AMAG] = 1.0 if mag_used else 0.0
+    if flags & _F_PREDICT:
+        a_w = quat_rotate(qn, f_frd)
         w[_WA] = a_w[0]
         w[_WA + 1] = a_w[1]
         w[_WA + 2] = a_w[2] + GRAVITY_M_S2
@@ -248,7 +251,6 @@ def _estimate_step(
             w[_WX:_WPXY].reshape(3, 3), w[_WPXY:_WPZ].reshape(3, 3), w[_WPZ:_WF].reshape(3, 3),
             w[_WF:_WQ].reshape(3, 3), w[_WQ:_WA].reshape(3, 3), w[_WA:_WKIN], dt, w[_WKIN:_W_SIZE],
         )  # fmt: skip
-    return out
 
 
 @dataclass(frozen=True)
@@ -263,16 +265,64 @@ class AttitudeGains:
 
 
 class AttitudeEstimator:
-    """Quaternion complementary filter; body FRD -> world NED."""
+    """Quaternion complementary filter; body FRD -> world NED (state, gains and the frame
+    kernel's outputs in one flat workspace, layout ``_A*``)."""
 
     def __init__(self, gains: AttitudeGains) -> None:
+        self._aw = np.zeros(_A_SIZE)
+        self._kw = np.zeros(_W_SIZE)  # scratch position workspace: the kinematic acceleration of :meth:`update`
         self.gains = gains
-        self.q: Quat = (1.0, 0.0, 0.0, 0.0)
-        self.gyro_bias: Vec3 = (0.0, 0.0, 0.0)
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.gyro_bias = (0.0, 0.0, 0.0)
         self.initialised = False
         self.bias_learning = True
         self.acc_weight_scale = 1.0
-        self.yaw_innovation_rad = 0.0  # last magnetometer heading error (reporting) [rad]
+
+    @property
+    def gains(self) -> AttitudeGains:
+        return self._gains
+
+    @gains.setter
+    def gains(self, g: AttitudeGains) -> None:
+        self._gains = g
+        aw = self._aw
+        aw[_AW_ACC], aw[_AW_MAG], aw[_AW_DECL] = g.w_acc, g.w_mag, g.mag_declination_rad
+        aw[_AW_GB], aw[_AW_GB_MAX] = g.w_gyro_bias, g.gyro_bias_max_rad_s
+        self._flags = (_F_ACCEL if g.w_acc > 0.0 else 0) | (_F_MAG if g.w_mag > 0.0 else 0)
+
+    @property
+    def q(self) -> Quat:
+        """The attitude estimate (body FRD -> world NED)."""
+        return self._q
+
+    @q.setter
+    def q(self, q: Quat) -> None:
+        self._q = q
+        self._aw[_AQ : _AQ + 4] = q
+
+    @property
+    def gyro_bias(self) -> Vec3:
+        """The gyro bias estimate [rad/s]."""
+        return self._bias
+
+    @gyro_bias.setter
+    def gyro_bias(self, b: Vec3) -> None:
+        self._bias = b
+        self._aw[_AB : _AB + 3] = b
+
+    @property
+    def acc_weight_scale(self) -> float:
+        """Scale of the accelerometer weight ``w_acc``."""
+        return float(self._aw[_AW_SCALE])
+
+    @acc_weight_scale.setter
+    def acc_weight_scale(self, v: float) -> None:
+        self._aw[_AW_SCALE] = v
+
+    @property
+    def yaw_innovation_rad(self) -> float:
+        """The last magnetometer heading error (reporting) [rad]."""
+        return float(self._aw[_AYAW])
 
     def init_from(self, accel: Vec3, mag: Vec3) -> bool:
         """Level from the accelerometer and heading from the magnetometer (vehicle at rest)."""
@@ -315,7 +365,8 @@ class AttitudeEstimator:
         ``kin_accel_ned`` is the vehicle's kinematic acceleration in NED from the position
         filter, so that the accelerometer is compared with the specific force it should show.
         """
-        return self.update_and_predict(dt, gyro, accel, mag, kin_accel_ned, None, None)
+        self._kw[_WKIN : _WKIN + 3] = kin_accel_ned
+        return self.update_and_predict(dt, gyro, accel, mag, None, None)
 
     def update_and_predict(
         self,
@@ -323,40 +374,37 @@ class AttitudeEstimator:
         gyro: Vec3,
         accel: Vec3 | None,
         mag: Vec3 | None,
-        kin_accel_ned: Vec3,
         f_frd: Vec3 | None,
         pos: PositionEstimator | None,
     ) -> Vec3:
-        """:meth:`update`, then (``f_frd`` and ``pos`` given) ``pos``'s prediction over ``dt``
-        with the specific force ``f_frd`` [m/s^2, body] rotated by the new attitude, in one
-        kernel call (:func:`_estimate_step`); returns the bias-corrected body rates [rad/s]."""
-        g = self.gains
-        use_accel = accel is not None and g.w_acc > 0.0
-        use_mag = mag is not None and g.w_mag > 0.0
-        learn = self.bias_learning and g.w_gyro_bias > 0.0
-        if pos is not None and f_frd is not None:
-            pos._matrices(dt)
-            w = pos._w
-            predict = True
-        else:
-            w = _NO_WORKSPACE
-            predict = False
-        q, bias, rates, yaw_err, mag_used = _estimate_step(
-            self.q, self.gyro_bias, dt, gyro, use_accel, accel if accel is not None else _ZERO3, use_mag,
-            mag if mag is not None else _ZERO3, kin_accel_ned, g.w_acc, self.acc_weight_scale, g.w_mag,
-            g.mag_declination_rad, learn, g.w_gyro_bias, g.gyro_bias_max_rad_s, predict,
-            f_frd if f_frd is not None else _ZERO3, w,
-        )  # fmt: skip
-        self.q = q
+        """:meth:`update` against ``pos``'s kinematic acceleration (``pos`` given), then (also
+        ``f_frd`` given) ``pos``'s prediction over ``dt`` with the specific force ``f_frd``
+        [m/s^2, body] rotated by the new attitude, in one kernel call (:func:`_estimate_step`);
+        returns the bias-corrected body rates [rad/s]."""
+        flags = self._flags
+        if accel is None:
+            flags &= ~_F_ACCEL
+            accel = _ZERO3
+        if mag is None:
+            flags &= ~_F_MAG
+            mag = _ZERO3
+        learn = self.bias_learning and self._gains.w_gyro_bias > 0.0
         if learn:
-            self.gyro_bias = bias
-        if mag_used:
-            self.yaw_innovation_rad = yaw_err
-        if predict:
-            assert pos is not None
-            k = w[_WKIN:_W_SIZE].tolist()
-            pos.kin_accel_ned = (k[0], k[1], k[2])
-        return rates
+            flags |= _F_LEARN
+        if pos is None:
+            w = self._kw
+        else:
+            w = pos._w
+            if f_frd is not None:
+                pos._matrices(dt)
+                flags |= _F_PREDICT
+        aw = self._aw
+        _estimate_step(aw, dt, gyro, accel, mag, flags, f_frd if f_frd is not None else _ZERO3, w)
+        r = aw.tolist()
+        self._q = (r[0], r[1], r[2], r[3])
+        if learn:
+            self._bias = (r[4], r[5], r[6])
+        return (r[_AR], r[_AR + 1], r[_AR + 2])
 
 
 @dataclass(frozen=True)
@@ -388,7 +436,6 @@ class PositionEstimator:
         self.P_z[...] = np.diag([1.0, 1.0, 0.1])
         self.initialised = False
         self.baro_offset_m = 0.0
-        self.kin_accel_ned: Vec3 = (0.0, 0.0, 0.0)
         self._baro_offset_init = False
         self._baro_offset_k = 0.004 / BARO_OFFSET_TAU_S
         self._dt = -1.0
@@ -437,7 +484,6 @@ class PositionEstimator:
         a[0], a[1], a[2] = accel_ned_m_s2
         kin = self._kin
         _kf_predict(self.X, self.P_xy, self.P_z, self._F, self._Q, a, dt, kin)
-        self.kin_accel_ned = (float(kin[0]), float(kin[1]), float(kin[2]))
 
     def update_gps(self, pos_ned_m: Vec3, vel_ned_m_s: Vec3, height: bool | None = None) -> None:
         """Correct with a GPS fix converted to NED about home (``height``: fuse its height;
@@ -482,6 +528,12 @@ class PositionEstimator:
         self.X[0, :2] = pos_ned_m[:2]
         self.X[1, :2] = vel_ned_m_s[:2]
         self.P_xy[...] = np.diag([self.noise.gps_pos_m**2, self.noise.gps_vel_m_s**2, float(self.P_xy[2, 2])])
+
+    @property
+    def kin_accel_ned(self) -> Vec3:
+        """The last prediction's bias-corrected acceleration [m/s^2, NED] (zero before the first)."""
+        k = self._kin.tolist()
+        return (k[0], k[1], k[2])
 
     @property
     def pos_var_h_m2(self) -> float:
@@ -613,9 +665,7 @@ class Estimator:
         elif 0.0 < dt < 0.1:
             f = accel if accel is not None else (None if trust.accel else model_accel_frd_m_s2)
             # the attitude step and (with a specific force) the position prediction: one kernel call
-            self.omega = self.att.update_and_predict(
-                dt, gyro, accel, mag, pos.kin_accel_ned, f, pos if f is not None else None
-            )
+            self.omega = self.att.update_and_predict(dt, gyro, accel, mag, f, pos)
             if f is not None:
                 self.accel = f
         gps_height = pos.use_gps_height if trust.baro else True

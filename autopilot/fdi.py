@@ -760,7 +760,13 @@ class RotorFaultDetector:
         self._failed = [False] * self._n
         self._complete = [False] * self._n
         self._detected_time: list[int | None] = [None] * self._n
+        self._n_failed = 0  # rotors declared (entries of _detected_time that are not None)
         self._first_failed = -1
+        self.lam: tuple[float, ...] = (1.0,) * self._n  # the last step's estimates
+        self.newly: tuple[int, ...] = ()  # the rotors declared on the last step
+        self._step_time_us = 0
+        self._active = False
+        self._yaw_alarm = False
         self._cand = -1
         self._cand_since = 0
         self._yaw_since: int | None = None
@@ -793,14 +799,30 @@ class RotorFaultDetector:
         armed_in_air: bool,
     ) -> FaultStatus:
         """One detector step at IMU time ``time_us`` [us] (see the module docstring for the
-        meaning of ``speed_cmd_rad_s``, commanded rotor speeds [rad/s])."""
+        meaning of ``speed_cmd_rad_s``, commanded rotor speeds [rad/s]): :meth:`step`, then
+        :meth:`status`."""
+        self.step(time_us, gyro_frd_rad_s, accel_frd_m_s2, speed_cmd_rad_s, armed_in_air)
+        return self.status()
+
+    def step(
+        self,
+        time_us: int,
+        gyro_frd_rad_s: Vec3,
+        accel_frd_m_s2: Vec3,
+        speed_cmd_rad_s: Sequence[float],
+        armed_in_air: bool,
+    ) -> None:
+        """:meth:`update` without building the record: the step's results are in
+        :attr:`lam` (the estimates, a tuple), :attr:`newly` (rotors declared on this step) and
+        :attr:`any_failed`; :meth:`status` builds the :class:`FaultStatus` of the last step."""
         cfg = self._cfg
         newly: tuple[int, ...] = ()
         active = False
         yaw_alarm = False
-        gx = float(gyro_frd_rad_s[0])
-        gy = float(gyro_frd_rad_s[1])
-        gz = float(gyro_frd_rad_s[2])
+        gx, gy, gz = gyro_frd_rad_s
+        gx = float(gx)
+        gy = float(gy)
+        gz = float(gz)
         az = float(accel_frd_m_s2[2])
         finite = math.isfinite(gx + gy + gz + az)
         prev_t = self._prev_time_us
@@ -810,7 +832,7 @@ class RotorFaultDetector:
             estimate = armed_in_air and finite and pg is not None
             if pg is None:
                 pg = (0.0, 0.0, 0.0)
-            n_failed = len(self._detected_time) - self._detected_time.count(None)
+            n_failed = self._n_failed
             thr = cfg.fail_threshold if n_failed == 0 else cfg.second_fail_threshold
             code = _fdi_kernel(
                 self._wf, self._wi, self._n, self._n_pairs, dt_us * 1e-6, gx, gy, gz, pg[0], pg[1], pg[2], az,
@@ -859,24 +881,39 @@ class RotorFaultDetector:
             if prev_t is None:
                 # first sample: assume the motors are at the command (restart in flight)
                 self._w_model[:] = cmd
-        lam = tuple(self._S[_LAM].tolist())
+        self.lam = lam = tuple(self._S[_LAM].tolist())
+        self.newly = newly
+        self._step_time_us = time_us
+        self._active = active
+        self._yaw_alarm = yaw_alarm
+        if self._first_failed >= 0:
+            off = cfg.off_threshold
+            for i in range(self._n):
+                if self._failed[i]:
+                    self._complete[i] = lam[i] < off
+
+    @property
+    def any_failed(self) -> bool:
+        """A rotor has been declared failed (latched until :meth:`reset`)."""
+        return self._first_failed >= 0
+
+    def status(self) -> FaultStatus:
+        """The :class:`FaultStatus` of the last :meth:`step`."""
+        lam = self.lam
         if self._first_failed < 0:  # nothing declared: no rotor failed, none lost, no times
             return FaultStatus(
-                time_us, lam, self._no_settled, self._no_settled, newly, self._no_times, active, yaw_alarm,
-                self._no_settled,
+                self._step_time_us, lam, self._no_settled, self._no_settled, self.newly, self._no_times, self._active,
+                self._yaw_alarm, self._no_settled,
             )  # fmt: skip
-        for i in range(self._n):
-            if self._failed[i]:
-                self._complete[i] = lam[i] < cfg.off_threshold
         return FaultStatus(
-            time_us,
+            self._step_time_us,
             lam,
             tuple(self._failed),
             tuple(self._complete),
-            newly,
+            self.newly,
             tuple(self._detected_time),
-            active,
-            yaw_alarm,
+            self._active,
+            self._yaw_alarm,
             self._settled(),
         )
 
@@ -927,6 +964,8 @@ class RotorFaultDetector:
         S = self._S
         self._failed[i] = True
         self._failed_arr[i] = 1.0
+        if self._detected_time[i] is None:
+            self._n_failed += 1
         self._detected_time[i] = time_us
         if self._first_failed < 0:
             self._first_failed = i

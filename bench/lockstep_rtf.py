@@ -116,13 +116,13 @@ _TIMED = (
     ("  estimator (attitude + position filters)", "ap.estimator", "step"),
     ("  sensor fault checks (IMU, baro, GPS)", "ap.sensor_fdi", "update_imu"),
     ("  commander", "ap.commander", "update"),
-    ("  position + attitude + rate control (one kernel)", "ap.pos_ctrl", "update_cascade"),
+    ("  position + attitude + rate control + allocation (one kernel)", "ap.pos_ctrl", "update_allocate"),
     # (the loops one by one: only while the autotuner or an offboard attitude flies)
     ("  position control alone", "ap.pos_ctrl", "update"),
     ("  attitude + rate control alone", "ap.att_ctrl", "update"),
     ("  attitude + rate control alone", "ap.rate_ctrl", "update"),
-    ("  allocation", "ap.allocator", "allocate_commands"),
-    ("  rotor fault detection", "ap.detector", "update"),
+    ("  allocation alone", "ap.allocator", "allocate_commands"),
+    ("  rotor fault detection", "ap.detector", "step"),
     ("  attitude failure check", "ap.attitude_fd", "update"),
 )
 
