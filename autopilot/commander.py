@@ -48,6 +48,18 @@ class Demand(Enum):
     FLY = 2  # run the controllers on ``setpoint``
 
 
+# members the per-frame update reads, as module constants (an enum member's class attribute costs
+# ~0.2 us each in Python 3.11, a module global a tenth of that)
+_ON_GROUND, _TAKEOFF, _IN_AIR = LandedState.ON_GROUND, LandedState.TAKEOFF, LandedState.IN_AIR
+_AUTO_MISSION, _AUTO_TAKEOFF, _AUTO_RTL, _AUTO_LAND = (
+    Px4Mode.AUTO_MISSION,
+    Px4Mode.AUTO_TAKEOFF,
+    Px4Mode.AUTO_RTL,
+    Px4Mode.AUTO_LAND,
+)
+_FLY, _D_OFF, _D_IDLE = Demand.FLY, Demand.OFF, Demand.IDLE
+
+
 @dataclass(frozen=True)
 class CommanderSettings:
     """Parameters the commander reads (names are the PX4 ones)."""
@@ -301,17 +313,17 @@ class Commander:
         s = self.s
         hold = self.hold_sp
         if not self.armed:
-            self.landed_state = LandedState.ON_GROUND
-            return CommanderOutput(Demand.OFF, PositionSetpoint(state.pos_ned_m))
+            self.landed_state = _ON_GROUND
+            return CommanderOutput(_D_OFF, PositionSetpoint(state.pos_ned_m))
         px, py, pz = state.pos_ned_m
         height = -pz
 
-        if self.landed_state == LandedState.ON_GROUND:
-            mission_takeoff = self.mode == Px4Mode.AUTO_MISSION and self.nav.wants_takeoff()
-            if self.mode == Px4Mode.AUTO_TAKEOFF or mission_takeoff:
+        if self.landed_state == _ON_GROUND:
+            mission_takeoff = self.mode == _AUTO_MISSION and self.nav.wants_takeoff()
+            if self.mode == _AUTO_TAKEOFF or mission_takeoff:
                 if mission_takeoff:
                     self.takeoff_target_z = -self.nav.takeoff_alt_m(state.pos_ned_m)
-                self.landed_state = LandedState.TAKEOFF
+                self.landed_state = _TAKEOFF
                 self.takeoff_z_ramp = pz
                 self.hold_sp = hold = (px, py, self.takeoff_target_z)
                 self._say(Severity.INFO, "Taking off")
@@ -323,44 +335,44 @@ class Commander:
                     self.disarm(
                         "auto disarm after landing" if self.touchdown_us is not None else "auto disarm: no takeoff"
                     )
-                    return CommanderOutput(Demand.OFF, PositionSetpoint(state.pos_ned_m))
-                return CommanderOutput(Demand.IDLE, PositionSetpoint(state.pos_ned_m))
+                    return CommanderOutput(_D_OFF, PositionSetpoint(state.pos_ned_m))
+                return CommanderOutput(_D_IDLE, PositionSetpoint(state.pos_ned_m))
 
         self.landed_since_us = None
         mode = self.mode
-        if self.landed_state == LandedState.TAKEOFF:
+        if self.landed_state == _TAKEOFF:
             # ramp the altitude setpoint at the takeoff speed
             target = hold[2]
             self.takeoff_z_ramp = max(target, self.takeoff_z_ramp - s.takeoff_speed_m_s * dt)
             if height > 0.5 and abs(pz - target) < 0.3:
-                self.landed_state = LandedState.IN_AIR
-                if mode == Px4Mode.AUTO_TAKEOFF:
+                self.landed_state = _IN_AIR
+                if mode == _AUTO_TAKEOFF:
                     self._say(Severity.INFO, "Takeoff complete")
                     self._enter(Px4Mode.AUTO_LOITER, state)
                     self.hold_sp = (hold[0], hold[1], target)
                     hold = self.hold_sp
-            elif height > 0.5 and mode not in (Px4Mode.AUTO_TAKEOFF, Px4Mode.AUTO_MISSION):
-                self.landed_state = LandedState.IN_AIR
+            elif height > 0.5 and mode not in (_AUTO_TAKEOFF, _AUTO_MISSION):
+                self.landed_state = _IN_AIR
             sp = PositionSetpoint(
                 (hold[0], hold[1], self.takeoff_z_ramp), (0.0, 0.0, -s.takeoff_speed_m_s), self.yaw_sp
             )
-            return CommanderOutput(Demand.FLY, sp)
+            return CommanderOutput(_FLY, sp)
 
-        if mode == Px4Mode.AUTO_RTL:
+        if mode == _AUTO_RTL:
             return self.nav.rtl_step(self, state, dt)
 
-        if mode == Px4Mode.AUTO_MISSION:
+        if mode == _AUTO_MISSION:
             return self.nav.mission_step(self, state, dt)
 
-        if mode == Px4Mode.AUTO_LAND:
+        if mode == _AUTO_LAND:
             return self.land_step(state, t)
 
         # LOITER / POSCTL (no sticks here: hold), and TAKEOFF reached
-        self.landed_state = LandedState.IN_AIR
+        self.landed_state = _IN_AIR
         out = self._hold_out
         if out is None or out.setpoint.pos_ned_m is not hold or out.setpoint.yaw_rad != self.yaw_sp:
             # (the records are immutable: the same one is handed out while nothing changed)
-            self._hold_out = out = CommanderOutput(Demand.FLY, PositionSetpoint(hold, yaw_rad=self.yaw_sp))
+            self._hold_out = out = CommanderOutput(_FLY, PositionSetpoint(hold, yaw_rad=self.yaw_sp))
         return out
 
     def land_step(self, state: FlightState, t: int) -> CommanderOutput:

@@ -622,8 +622,6 @@ def _attitude_cascade(
     return rate_sp, torque
 
 
-
-
 @dataclass(frozen=True)
 class LoopOverride:
     """One loop flown on a plain proportional law (the relay experiment of report eq. 3.13).
@@ -648,8 +646,13 @@ def nominal_wrench(
     """Attitude setpoint -> (wrench for the allocator, rate setpoint)."""
     if override is None:  # the usual frame: both loops in one kernel call
         rate_sp, torque = _attitude_cascade(
-            att._w, rate._w, _quat(state.quat_wxyz), _quat(att_sp.quat_wxyz), float(att_sp.yawrate_ff_rad_s),
-            _floats3(state.omega_frd_rad_s), float(dt),
+            att._w,
+            rate._w,
+            _quat(state.quat_wxyz),
+            _quat(att_sp.quat_wxyz),
+            float(att_sp.yawrate_ff_rad_s),
+            _floats3(state.omega_frd_rad_s),
+            float(dt),
         )
         return WrenchSetpoint(att_sp.thrust_n, torque), rate_sp
     rate_sp = att.update(state.quat_wxyz, att_sp.quat_wxyz, dt, att_sp.yawrate_ff_rad_s)

@@ -121,6 +121,15 @@ ESC_STALE_US = 500_000  # ESC telemetry older than this is not reported
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 
+# enum members the frame reads, as module constants (an enum member's class attribute costs
+# ~0.2 us each in Python 3.11, a module global a tenth of that)
+_OFFBOARD = Px4Mode.OFFBOARD
+_IN_AIR = LandedState.IN_AIR
+_FLYING = (LandedState.IN_AIR, LandedState.LANDING, LandedState.TAKEOFF)  # the rotor detector runs
+_OFF, _IDLE = Demand.OFF, Demand.IDLE
+_GPS, _BARO = Sensor.GPS, Sensor.BARO
+
+
 def _is_mode(p: tuple[float, ...], mode: Px4Mode) -> bool:
     """DO_SET_MODE's params ask for the PX4 ``mode`` (custom mode, its main mode; no sub mode)."""
     return math.isfinite(p[0]) and int(p[0]) & 1 == 1 and math.isfinite(p[1]) and int(p[1]) == mode.main_mode
@@ -175,6 +184,7 @@ class Autopilot:
         self._imu_fs_done = False
         self._model_omega: tuple[float, float, float] = (0.0, 0.0, 0.0)
         params.add_listener(self._on_param)
+        self._frame_flags()
         self.home: tuple[float, float, float] | None = None
         self._home_fixes: list[tuple[float, float, float]] = []
         self.state: FlightState | None = None
@@ -371,7 +381,17 @@ class Autopilot:
             loss_timeout_s=float(p.get("COM_RC_LOSS_T")),
         )
 
+    def _frame_flags(self) -> None:
+        """The switches every frame reads (SENS_FDI_EN, SYS_GT_CTRL, FD_MOT_EN), kept as
+        attributes and refreshed on a change (:meth:`_on_param`)."""
+        p = self.params
+        self._sens_fdi_en = int(p.get("SENS_FDI_EN")) == 1
+        self._gt_ctrl = int(p.get("SYS_GT_CTRL")) == 1
+        self._fd_mot_en = int(p.get("FD_MOT_EN")) == 1
+
     def _on_param(self, name: str, value: Any) -> None:
+        if name in ("SENS_FDI_EN", "SYS_GT_CTRL", "FD_MOT_EN"):
+            self._frame_flags()
         if name in _SENSOR_FDI_NAMES:
             try:
                 self.sensor_fdi.cfg = self._sensor_fdi_config()
@@ -662,12 +682,12 @@ class Autopilot:
         if gps_ned is not None and gps is not None and pos.initialised:
             p, v = gps_ned
             raw = (gps.lat_deg, gps.lon_deg, gps.alt_msl_m, *gps.vel_ned_m_s)
-            was_faulty = fdi.faulty(Sensor.GPS)
+            was_faulty = fdi.faulty(_GPS)
             ok = fdi.check_gps(
                 t, p, v, raw, pos.pos_ned_m, pos.vel_ned_m_s, pos.pos_var_h_m2, pos.pos_var_v_m2, pos.vel_var_m2,
                 gps.eph_m, gps.epv_m, gate,
             )  # fmt: skip
-            if was_faulty and not fdi.faulty(Sensor.GPS):
+            if was_faulty and not fdi.faulty(_GPS):
                 pos.reset_horizontal(p, v)  # regained: back to the fix (the dead-reckoning drifted)
             if not ok:
                 gps_use = None
@@ -677,10 +697,10 @@ class Autopilot:
             innov = down - pos.baro_offset_m - float(pos.X[0, 2])
             epv = gps.epv_m if gps is not None else 0.0
             var = pos.pos_var_v_m2 + pos.noise.baro_m**2 + epv * epv
-            faulty_before = fdi.faulty(Sensor.BARO)
+            faulty_before = fdi.faulty(_BARO)
             baro_ok = fdi.check_baro(t, innov, var, gate)
             if faulty_before:
-                fdi.baro_sample_good(t, fdi.baro_ratio <= 1.0 or fdi.faulty(Sensor.GPS))
+                fdi.baro_sample_good(t, fdi.baro_ratio <= 1.0 or fdi.faulty(_GPS))
         # Sensor numbers are the trust bits: gyro 1, accel 2, mag 4, baro 8, GPS 16
         mask = ~(fdi.fault_mask | fdi.imu_odd_mask() | (0 if baro_ok else 8)) & 31
         self.trust = trust = _TRUST[mask]
@@ -858,11 +878,11 @@ class Autopilot:
                 gps.satellites_visible,
             )
         est = self.estimator
-        if int(self.params.get("SENS_FDI_EN")) == 1:
+        if self._sens_fdi_en:
             self._sensor_checked_update(imu, gps, gps_ned)
         else:
             est.step(imu, gps_ned)
-        if int(self.params.get("SYS_GT_CTRL")) == 1 and truth is not None:
+        if self._gt_ctrl and truth is not None:
             state = FlightState(
                 t, truth.quat_wxyz, truth.omega_frd_rad_s, truth.pos_ned_m, truth.vel_ned_m_s, est.accel
             )
@@ -875,13 +895,13 @@ class Autopilot:
         n = self.model.n_rotors
         if self._attitude_check(state):
             return ActuatorCommand(t, (0.0,) * n, False)
-        if cmd_out.demand == Demand.OFF:
+        if cmd_out.demand == _OFF:
             self._reset_controllers()
             self.speed_cmd = (0.0,) * n
             self.controls = (0.0,) * n
             self.wrench = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
             return ActuatorCommand(t, self.controls, False)
-        if cmd_out.demand == Demand.IDLE:
+        if cmd_out.demand == _IDLE:
             self._reset_controllers()
             w = self.model.rotor_speed_min_rad_s
             self.speed_cmd = (w,) * n
@@ -890,9 +910,9 @@ class Autopilot:
             return ActuatorCommand(t, self.controls, True)
 
         sp = cmd_out.setpoint
-        if self.commander.mode == Px4Mode.OFFBOARD:
+        if self.commander.mode == _OFFBOARD:
             sp = self._offboard_step(state, sp, dt)
-        elif self.commander.mode in MANUAL_MODES and self.commander.landed_state == LandedState.IN_AIR:
+        elif self.commander.mode in MANUAL_MODES and self.commander.landed_state == _IN_AIR:
             sp = self._manual_step(state, sp, dt)
         else:
             self._manual_mode = None
@@ -916,7 +936,7 @@ class Autopilot:
             self.extra["AXIS_ERR_DEG"] = out.axis_error_deg
             self._detect(imu)
             return ActuatorCommand(t, self.controls, True)
-        att_tgt = self.offboard.attitude if self.commander.mode == Px4Mode.OFFBOARD else None
+        att_tgt = self.offboard.attitude if self.commander.mode == _OFFBOARD else None
         eff = self.effectiveness if self.controller == "ftc_partial" else None
         if att_tgt is None and self.tuner is None:
             # the usual frame: the position, attitude and rate loops and the allocation in one call
@@ -970,10 +990,10 @@ class Autopilot:
 
     def _detect(self, imu: ImuFrame) -> None:
         """Run the rotor fault detector on this frame's IMU and the commands just computed."""
-        if int(self.params.get("FD_MOT_EN")) != 1:
+        if not self._fd_mot_en:
             return
         c = self.commander
-        in_air = c.armed and c.landed_state in (LandedState.IN_AIR, LandedState.LANDING, LandedState.TAKEOFF)
+        in_air = c.armed and c.landed_state in _FLYING
         gyro = imu.gyro_frd_rad_s
         if not (self.trust.gyro and self.trust.accel) or self.sensor_fdi.suspect_imu:
             # the rotor detector works on the gyro and the accelerometer: with either faulty

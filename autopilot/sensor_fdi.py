@@ -62,6 +62,11 @@ class SensorFault(IntEnum):
     GARBAGE = 3
 
 
+# the members as module constants: the hot path's lookups (an enum member's class attribute costs
+# ~0.2 us each in Python 3.11, a module global a tenth of that)
+_GYRO, _ACCEL, _MAG, _BARO, _GPS = Sensor.GYRO, Sensor.ACCEL, Sensor.MAG, Sensor.BARO, Sensor.GPS
+_OK, _TIMEOUT, _STUCK, _GARBAGE = SensorFault.OK, SensorFault.TIMEOUT, SensorFault.STUCK, SensorFault.GARBAGE
+
 SENSOR_LABEL = {
     Sensor.GYRO: "gyro",
     Sensor.ACCEL: "accel",
@@ -185,8 +190,8 @@ class SensorFaultDetector:
     def __init__(self, config: SensorFdiConfig) -> None:
         self.cfg = config
         self.ch = {s: _Channel() for s in Sensor}
-        self._gyro, self._acc, self._magc = self.ch[Sensor.GYRO], self.ch[Sensor.ACCEL], self.ch[Sensor.MAG]
-        self._baro, self._gps = self.ch[Sensor.BARO], self.ch[Sensor.GPS]
+        self._gyro, self._acc, self._magc = self.ch[_GYRO], self.ch[_ACCEL], self.ch[_MAG]
+        self._baro, self._gps = self.ch[_BARO], self.ch[_GPS]
         self.fault_mask = 0  # bit int(Sensor) set while that sensor is faulty
         self.mag_norm_ref = 0.0
         self._mag_norm_n = 0
@@ -206,7 +211,7 @@ class SensorFaultDetector:
         """Not faulty, and this frame's sample passed the stuck/jump checks (a sample that
         already looks odd is not used even before the fault is declared)."""
         c = self.ch[s]
-        return c.fault == SensorFault.OK and c.count == 0 and c.equal_n == 0
+        return c.fault == _OK and c.count == 0 and c.equal_n == 0
 
     def imu_odd_mask(self) -> int:
         """Bits of gyro (1) and accel (2) whose sample looks odd this frame (not yet faulty)."""
@@ -217,10 +222,10 @@ class SensorFaultDetector:
         return self.ch[s].fault
 
     def any_fault(self) -> bool:
-        return any(c.fault != SensorFault.OK for c in self.ch.values())
+        return any(c.fault != _OK for c in self.ch.values())
 
     def faults(self) -> list[tuple[Sensor, SensorFault]]:
-        return [(s, c.fault) for s, c in self.ch.items() if c.fault != SensorFault.OK]
+        return [(s, c.fault) for s, c in self.ch.items() if c.fault != _OK]
 
     def drain_events(self) -> list[SensorEvent]:
         out = self.events
@@ -235,27 +240,27 @@ class SensorFaultDetector:
         c = self.ch[s]
         if c.fault == fault:
             return
-        first = c.fault == SensorFault.OK
+        first = c.fault == _OK
         c.fault = fault
         c.good_since_us = -1
         self.fault_mask |= 1 << int(s)
-        if first or fault == SensorFault.TIMEOUT:
+        if first or fault == _TIMEOUT:
             self.events.append(SensorEvent(t, s, fault, detail, first))
 
     def _good(self, t: int, s: Sensor, why: str) -> None:
         """A sample passed every check: count towards recovery of a faulty sensor."""
         c = self.ch[s]
-        if c.fault == SensorFault.OK:
+        if c.fault == _OK:
             return
         if c.good_since_us < 0:
             c.good_since_us = t
         elif (t - c.good_since_us) * 1e-6 >= self.cfg.recover_s:
-            c.fault = SensorFault.OK
+            c.fault = _OK
             c.good_since_us = -1
             c.count = 0
             c.reject_n = 0
             self.fault_mask &= ~(1 << int(s))
-            self.events.append(SensorEvent(t, s, SensorFault.OK, why))
+            self.events.append(SensorEvent(t, s, _OK, why))
 
     def _bad(self, s: Sensor) -> None:
         self.ch[s].good_since_us = -1
@@ -282,14 +287,14 @@ class SensorFaultDetector:
             c.equal_n = 0
             c.prev = v
         if c.equal_n + 1 >= cfg.imu_stuck_n:
-            self._declare(t, s, SensorFault.STUCK, f"{c.equal_n + 1} equal samples")
+            self._declare(t, s, _STUCK, f"{c.equal_n + 1} equal samples")
         if c.equal_n >= 1:
             self.suspect_imu = True
         if jumped:
             c.count += 1
             self.suspect_imu = True
             if c.count >= cfg.jump_count:
-                self._declare(t, s, SensorFault.GARBAGE, f"jumps > {jump:g} per sample")
+                self._declare(t, s, _GARBAGE, f"jumps > {jump:g} per sample")
         elif c.count > 0:
             c.count -= 1
         c.ratio = c.count / cfg.jump_count
@@ -312,19 +317,19 @@ class SensorFaultDetector:
             self._gyro.last_us = self._acc.last_us = self._magc.last_us = t
             self._gyro.seen = self._acc.seen = self._magc.seen = True
         else:
-            for s, bits in ((Sensor.GYRO, FIELDS_GYRO), (Sensor.ACCEL, FIELDS_ACCEL), (Sensor.MAG, FIELDS_MAG)):
+            for s, bits in ((_GYRO, FIELDS_GYRO), (_ACCEL, FIELDS_ACCEL), (_MAG, FIELDS_MAG)):
                 c = self.ch[s]
                 if fu & bits == bits:
                     c.last_us = t
                     c.seen = True
                 elif c.seen and (t - c.last_us) * 1e-6 > cfg.imu_timeout_s:
-                    self._declare(t, s, SensorFault.TIMEOUT, f"none for {(t - c.last_us) * 1e-3:.0f} ms")
+                    self._declare(t, s, _TIMEOUT, f"none for {(t - c.last_us) * 1e-3:.0f} ms")
                     c.prev = ()
                     c.equal_n = 0
         if fu & FIELDS_GYRO == FIELDS_GYRO:
-            self._vec_channel(t, Sensor.GYRO, self._gyro, imu.gyro_frd_rad_s, cfg.gyro_jump_rad_s)
+            self._vec_channel(t, _GYRO, self._gyro, imu.gyro_frd_rad_s, cfg.gyro_jump_rad_s)
         if fu & FIELDS_ACCEL == FIELDS_ACCEL:
-            self._vec_channel(t, Sensor.ACCEL, self._acc, imu.accel_frd_m_s2, cfg.accel_jump_m_s2)
+            self._vec_channel(t, _ACCEL, self._acc, imu.accel_frd_m_s2, cfg.accel_jump_m_s2)
         if fu & FIELDS_MAG == FIELDS_MAG:
             self._mag(t, imu.mag_frd_gauss, at_rest)
         c = self._baro
@@ -332,19 +337,19 @@ class SensorFaultDetector:
             c.last_us = t
             c.seen = True
             if self._stuck(c, (imu.abs_pressure_hpa,), cfg.baro_stuck_n):
-                self._declare(t, Sensor.BARO, SensorFault.STUCK, f"{c.equal_n + 1} equal samples")
+                self._declare(t, _BARO, _STUCK, f"{c.equal_n + 1} equal samples")
         elif c.seen and (t - c.last_us) * 1e-6 > cfg.baro_timeout_s:
-            self._declare(t, Sensor.BARO, SensorFault.TIMEOUT, f"none for {(t - c.last_us) * 1e-3:.0f} ms")
+            self._declare(t, _BARO, _TIMEOUT, f"none for {(t - c.last_us) * 1e-3:.0f} ms")
             c.prev = ()
             c.equal_n = 0
 
     def _mag(self, t: int, m: Vec3, at_rest: bool) -> None:
         cfg = self.cfg
-        c = self.ch[Sensor.MAG]
+        c = self.ch[_MAG]
         if self._stuck(c, m, cfg.imu_stuck_n):
-            self._declare(t, Sensor.MAG, SensorFault.STUCK, f"{c.equal_n + 1} equal samples")
+            self._declare(t, _MAG, _STUCK, f"{c.equal_n + 1} equal samples")
         norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
-        if at_rest and c.fault == SensorFault.OK and c.count == 0 and math.isfinite(norm):
+        if at_rest and c.fault == _OK and c.count == 0 and math.isfinite(norm):
             # learn the local field norm (running mean; the vehicle at rest, data trusted)
             self._mag_norm_n = min(self._mag_norm_n + 1, 250)
             self.mag_norm_ref += (norm - self.mag_norm_ref) / self._mag_norm_n
@@ -356,29 +361,25 @@ class SensorFaultDetector:
         if bad_norm:
             c.count += 1
             if c.count >= cfg.mag_count:
-                self._declare(
-                    t, Sensor.MAG, SensorFault.GARBAGE, f"field norm {norm:.2f} G, expected {self.mag_norm_ref:.2f}"
-                )
+                self._declare(t, _MAG, _GARBAGE, f"field norm {norm:.2f} G, expected {self.mag_norm_ref:.2f}")
         elif c.count > 0:
             c.count -= 1
-        if c.fault != SensorFault.OK:
+        if c.fault != _OK:
             if c.equal_n == 0 and c.count == 0:
-                self._good(t, Sensor.MAG, "field norm as expected, changing")
+                self._good(t, _MAG, "field norm as expected, changing")
             else:
-                self._bad(Sensor.MAG)
+                self._bad(_MAG)
 
     def heading_innovation(self, yaw_err_rad: float) -> None:
         """Report the heading innovation (mag heading minus the gyro-propagated estimate)."""
-        self.mag_ratio = max(
-            self.ch[Sensor.MAG].ratio, abs(yaw_err_rad) / (self.cfg.mag_gate * self.cfg.head_noise_rad)
-        )
+        self.mag_ratio = max(self.ch[_MAG].ratio, abs(yaw_err_rad) / (self.cfg.mag_gate * self.cfg.head_noise_rad))
 
     def check_baro(self, t: int, innov_m: float, var_m2: float, gate: bool = True) -> bool:
         """Innovation check of one baro sample (height innovation [m], its variance [m^2]).
 
         Returns whether the sample may be fused."""
         cfg = self.cfg
-        c = self.ch[Sensor.BARO]
+        c = self.ch[_BARO]
         sd = math.sqrt(max(var_m2, 1e-6))
         ratio = abs(innov_m) / (cfg.baro_gate * sd) if math.isfinite(innov_m) else math.inf
         self.baro_ratio = ratio if math.isfinite(ratio) else 1e3
@@ -388,26 +389,26 @@ class SensorFaultDetector:
         else:
             c.reject_n += 1
             if c.reject_n >= cfg.baro_reject_n:
-                self._declare(t, Sensor.BARO, SensorFault.GARBAGE, f"innovation {innov_m:.1f} m (ratio {ratio:.0f})")
-        return ok and c.fault == SensorFault.OK
+                self._declare(t, _BARO, _GARBAGE, f"innovation {innov_m:.1f} m (ratio {ratio:.0f})")
+        return ok and c.fault == _OK
 
     def baro_sample_good(self, t: int, consistent: bool) -> None:
         """While the baro is faulty: a fresh, changing sample that is ``consistent`` (e.g.
         with the GPS height, or with its own recent mean) counts towards recovery."""
-        c = self.ch[Sensor.BARO]
-        if c.fault == SensorFault.OK:
+        c = self.ch[_BARO]
+        if c.fault == _OK:
             return
         if consistent and c.equal_n == 0:
-            self._good(t, Sensor.BARO, "consistent, changing")
+            self._good(t, _BARO, "consistent, changing")
         else:
-            self._bad(Sensor.BARO)
+            self._bad(_BARO)
 
     # ---------------------------------------------------------------- GPS
     def gps_timeout(self, t: int) -> None:
         """Call every frame: declares a GPS timeout when fixes stopped."""
         c = self._gps
-        if c.seen and c.fault != SensorFault.TIMEOUT and (t - c.last_us) * 1e-6 > self.cfg.gps_timeout_s:
-            self._declare(t, Sensor.GPS, SensorFault.TIMEOUT, f"no fix for {(t - c.last_us) * 1e-3:.0f} ms")
+        if c.seen and c.fault != _TIMEOUT and (t - c.last_us) * 1e-6 > self.cfg.gps_timeout_s:
+            self._declare(t, _GPS, _TIMEOUT, f"no fix for {(t - c.last_us) * 1e-3:.0f} ms")
             c.prev = ()
             c.equal_n = 0
             self._gps_prev = None
@@ -434,12 +435,12 @@ class SensorFaultDetector:
         (the prediction itself is not trustworthy, e.g. with a failed IMU): the ratios are
         reported but a fix outside the gates is neither rejected nor counted."""
         cfg = self.cfg
-        c = self.ch[Sensor.GPS]
+        c = self.ch[_GPS]
         c.last_us = t
         c.seen = True
         stuck = self._stuck(c, raw, cfg.gps_stuck_n)
         if stuck:
-            self._declare(t, Sensor.GPS, SensorFault.STUCK, f"{c.equal_n + 1} equal fixes")
+            self._declare(t, _GPS, _STUCK, f"{c.equal_n + 1} equal fixes")
         sh = math.sqrt(var_pos_h + eph_m * eph_m)
         sv = math.sqrt(var_pos_v + epv_m * epv_m)
         svel = max(math.sqrt(var_vel + 0.25 * eph_m * eph_m), cfg.gps_vel_sd_min_m_s)
@@ -451,7 +452,7 @@ class SensorFaultDetector:
             rp = rv = 1e3
         self.gps_pos_ratio, self.gps_vel_ratio = rp, rv
         inside = (rp <= 1.0 and rv <= 1.0) or not gate
-        if c.fault == SensorFault.OK:
+        if c.fault == _OK:
             if inside:
                 c.reject_n = 0
             else:
@@ -459,8 +460,8 @@ class SensorFaultDetector:
                 if c.reject_n >= cfg.gps_reject_n:
                     self._declare(
                         t,
-                        Sensor.GPS,
-                        SensorFault.GARBAGE,
+                        _GPS,
+                        _GARBAGE,
                         f"innovation ratio pos {rp:.0f} vel {rv:.0f} ({c.reject_n} fixes)",
                     )
         else:
@@ -479,8 +480,8 @@ class SensorFaultDetector:
                     dv = math.sqrt(sum((a - b) ** 2 for a, b in zip(vel_ned_m_s, v0, strict=True)))
                     consistent = math.sqrt(ex * ex + ey * ey + ez * ez) <= tol and dv <= 10.0 * dt + 1.0
             if consistent and c.equal_n == 0:
-                self._good(t, Sensor.GPS, f"fixes consistent for {cfg.recover_s:.1f} s")
+                self._good(t, _GPS, f"fixes consistent for {cfg.recover_s:.1f} s")
             else:
-                self._bad(Sensor.GPS)
+                self._bad(_GPS)
         self._gps_prev = (t, pos_ned_m, vel_ned_m_s)
-        return inside and c.fault == SensorFault.OK
+        return inside and c.fault == _OK

@@ -36,6 +36,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -127,21 +128,49 @@ _TIMED = (
 )
 
 
-def subsystem_us(vehicle: str, sim_seconds: float) -> tuple[list[tuple[str, float]], float]:
-    """CPU us per frame (``time.thread_time``) of each row of ``_TIMED`` while hovering, and the
-    whole frame's; each timer adds ~0.3 us to the row it wraps (and to the frame)."""
+def _timer_cost(clock: Callable[[], float], n: int = 20000) -> tuple[float, float]:
+    """(s counted inside a timed row, s added to the caller) per call of a wrapped no-op, timed
+    as :func:`subsystem_us` times its rows: the timer's own cost (``time.thread_time`` is a
+    system call, ~0.3 us on a quiet machine, several us under load), subtracted from the rows."""
+    acc = [0.0]
+
+    def noop() -> object:
+        return acc
+
+    def timed(*a: object, **k: object) -> object:
+        t0 = clock()
+        out = noop(*a, **k)
+        acc[0] += clock() - t0
+        return out
+
+    timed()
+    c0 = clock()
+    for _ in range(n):
+        timed()
+    total = (clock() - c0) / n
+    return acc[0] / (n + 1), total
+
+
+def subsystem_us(vehicle: str, sim_seconds: float) -> tuple[list[tuple[str, float]], float, float]:
+    """CPU us per frame (``time.thread_time``) of each row of ``_TIMED`` while hovering, with the
+    timers' own cost subtracted (:func:`_timer_cost`: from each row the part its timer counts,
+    from the autopilot's frame the whole cost of the timers of its inner rows), the whole
+    frame's (timers subtracted) and the timers' cost per call (us, as the caller sees it)."""
     pair = hovering_pair(vehicle)
     acc: dict[str, float] = {}
+    calls: dict[str, int] = {}
     clock = time.thread_time
 
     def wrap(obj: object, name: str, label: str) -> None:
         fn = getattr(obj, name)
         acc.setdefault(label, 0.0)
+        calls.setdefault(label, 0)
 
         def timed(*a: object, **k: object) -> object:
             t0 = clock()
             out = fn(*a, **k)
             acc[label] += clock() - t0
+            calls[label] += 1
             return out
 
         setattr(obj, name, timed)
@@ -157,8 +186,41 @@ def subsystem_us(vehicle: str, sim_seconds: float) -> tuple[list[tuple[str, floa
     while pair.t_s < end:
         pair.step()
         n += 1
-    frame = (clock() - c0) / n * 1e6
-    return [(label, v / n * 1e6) for label, v in acc.items()], frame
+    wall = clock() - c0
+    t_in, t_out = _timer_cost(clock)
+    rows = []
+    inner_calls = sum(c for label, c in calls.items() if label.startswith("  "))
+    for label, v in acc.items():
+        v -= calls[label] * t_in
+        if label.startswith("autopilot: on_frame"):
+            v -= inner_calls * t_out
+        rows.append((label, v / n * 1e6))
+    frame = (wall - sum(calls.values()) * t_out) / n * 1e6
+    return rows, frame, t_out * 1e6
+
+
+def on_frame_us(vehicle: str, sim_seconds: float) -> float:
+    """CPU us of the autopilot's ``on_frame`` per hovering frame, timed alone (one timer a frame,
+    its cost subtracted)."""
+    pair = hovering_pair(vehicle)
+    clock = time.thread_time
+    acc = [0.0]
+    fn: Callable[..., object] = pair.ap.on_frame
+
+    def timed(*a: object, **k: object) -> object:
+        t0 = clock()
+        out = fn(*a, **k)
+        acc[0] += clock() - t0
+        return out
+
+    setattr(pair.ap, "on_frame", timed)  # noqa: B010 (an instance attribute over the method)
+    n = 0
+    end = pair.t_s + sim_seconds
+    while pair.t_s < end:
+        pair.step()
+        n += 1
+    t_in, _ = _timer_cost(clock)
+    return (acc[0] - n * t_in) / n * 1e6
 
 
 def profile_pair(vehicle: str, sim_seconds: float) -> list[tuple[str, float]]:
@@ -552,7 +614,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'pymavlink codec per frame (HIL_SENSOR + ACTUATOR, enc+dec)':<58} {'':>14} {codec:>9.1f}")
 
     print("\n== CPU time per in-process frame by subsystem (hovering; thread_time around each call) ==")
-    sub_rows, frame_us = subsystem_us(args.vehicle, 2.0 if args.quick else 5.0)
+    sub_rows, frame_us, timer_us = subsystem_us(args.vehicle, 2.0 if args.quick else 5.0)
+    print(f"  (the timers' own cost, {timer_us:.1f} us per timed call, is subtracted)")
     merged: dict[str, float] = {}
     for label, us in sub_rows:
         merged[label] = merged.get(label, 0.0) + us
@@ -561,7 +624,9 @@ def main(argv: list[str] | None = None) -> int:
     ap_us = merged.get("autopilot: on_frame (all of the autopilot core)", 0.0)
     inner = sum(us for label, us in merged.items() if label.startswith("  "))
     print(f"  {'  autopilot core glue (the rest of on_frame)':<62} {ap_us - inner:7.1f} us")
-    print(f"  {'whole frame (with the pair glue and the timers)':<62} {frame_us:7.1f} us")
+    print(f"  {'whole frame (with the pair glue)':<62} {frame_us:7.1f} us")
+    alone = on_frame_us(args.vehicle, 2.0 if args.quick else 5.0)
+    print(f"  {'autopilot on_frame timed alone (no inner timers)':<62} {alone:7.1f} us")
 
     print("\n== where the in-process pair's time goes (cProfile tottime share, hovering) ==")
     for name, share in profile_pair(args.vehicle, 2.0 if args.quick else 5.0):
