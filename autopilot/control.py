@@ -540,14 +540,14 @@ class PositionController:
             _floats3(state.omega_frd_rad_s), float(dt), st.p3, st.c, st.active_idx, st.e_eff, alloc.u_min,
             alloc.u_max, alloc.w_max, st.yaw_ctrl, out,
         )  # fmt: skip
-        r = pw.tolist()
+        r = pw[_PW_QSP:].tolist()  # attitude set point (4), thrust, rate set point (3), torque (3)
         v = out.tolist()
         n = alloc.n
         return (
-            (r[_PW_QSP], r[_PW_QSP + 1], r[_PW_QSP + 2], r[_PW_QSP + 3]),
-            r[_PW_THRUST],
-            (r[_PW_TORQUE], r[_PW_TORQUE + 1], r[_PW_TORQUE + 2]),
-            (r[_PW_RATE], r[_PW_RATE + 1], r[_PW_RATE + 2]),
+            (r[0], r[1], r[2], r[3]),
+            r[4],
+            (r[8], r[9], r[10]),
+            (r[5], r[6], r[7]),
             tuple(v[:n]),
             tuple(v[n : 2 * n]),
             v[2 * n + 5] > 0.5,
