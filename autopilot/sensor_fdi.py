@@ -215,8 +215,7 @@ _I_P, _I_V, _I_RAW, _I_RAWN, _I_PP, _I_PV, _I_VARH, _I_VARV, _I_VARVEL, _I_EPH, 
 )
 # the call's events: their count, then each (time [us], sensor, fault, first, text kind, 3 numbers)
 _E_N, _E0, _E_LEN, _E_MAX = 132, 133, 8, 16
-_SCR = _E0 + _E_LEN * _E_MAX  # scratch: a sample under test (3)
-_SW_SIZE = _SCR + 3
+_SW_SIZE = _E0 + _E_LEN * _E_MAX
 # text kinds of the events (their details: :func:`_detail`)
 (
     _T_EQUAL, _T_EQUAL_FIXES, _T_JUMPS, _T_NONE_FOR, _T_NO_FIX, _T_NORM, _T_BARO_INNOV, _T_GPS_INNOV, _T_OK_IMU,
@@ -308,15 +307,14 @@ def _good(sw: Array, t: float, s: int, kind: int, d0: float) -> None:
 
 
 @numba.njit(cache=True)
-def _stuck(sw: Array, s: int, src: int, m: int, n: float) -> bool:
-    """Equality test of the sample ``sw[src : src + m]`` with the previous one of sensor ``s``;
-    True at ``n`` equal in a row. (The sample is read from the workspace, not passed as an array:
-    no allocation, a fraction of the compile time.)"""
+def _stuck(sw: Array, s: int, v: Array, n: float) -> bool:
+    """Equality test of the sample ``v`` with the previous one; True at ``n`` equal in a row."""
     b = s * _CH
+    m = v.shape[0]
     same = int(sw[b + _C_PLEN]) == m
     if same:
         for i in range(m):
-            if sw[src + i] != sw[b + _C_PREV + i]:
+            if v[i] != sw[b + _C_PREV + i]:
                 same = False
                 break
     if same:
@@ -325,7 +323,7 @@ def _stuck(sw: Array, s: int, src: int, m: int, n: float) -> bool:
         sw[b + _C_EQ] = 0.0
         sw[b + _C_PLEN] = m
         for i in range(m):
-            sw[b + _C_PREV + i] = sw[src + i]
+            sw[b + _C_PREV + i] = v[i]
     return sw[b + _C_EQ] + 1.0 >= n
 
 
@@ -337,8 +335,9 @@ def _vec_channel(sw: Array, t: float, s: int, v: Vec3, jump: float) -> None:
     jumped = False
     if sw[b + _C_PLEN] == 3:
         jumped = abs(v[0] - sw[p]) > jump or abs(v[1] - sw[p + 1]) > jump or abs(v[2] - sw[p + 2]) > jump
-    sw[_SCR], sw[_SCR + 1], sw[_SCR + 2] = v[0], v[1], v[2]
-    if _stuck(sw, s, _SCR, 3, sw[_K_IMU_N]):
+    vv = np.empty(3)
+    vv[0], vv[1], vv[2] = v[0], v[1], v[2]
+    if _stuck(sw, s, vv, sw[_K_IMU_N]):
         _declare(sw, t, s, _STUCKI, _T_EQUAL, sw[b + _C_EQ] + 1.0, 0.0, 0.0)
     if sw[b + _C_EQ] >= 1.0:
         sw[_G_SUSPECT] = 1.0
@@ -360,8 +359,9 @@ def _vec_channel(sw: Array, t: float, s: int, v: Vec3, jump: float) -> None:
 @numba.njit(cache=True)
 def _mag_check(sw: Array, t: float, m: Vec3, at_rest: bool) -> None:
     b = 2 * _CH
-    sw[_SCR], sw[_SCR + 1], sw[_SCR + 2] = m[0], m[1], m[2]
-    if _stuck(sw, 2, _SCR, 3, sw[_K_IMU_N]):
+    mv = np.empty(3)
+    mv[0], mv[1], mv[2] = m[0], m[1], m[2]
+    if _stuck(sw, 2, mv, sw[_K_IMU_N]):
         _declare(sw, t, 2, _STUCKI, _T_EQUAL, sw[b + _C_EQ] + 1.0, 0.0, 0.0)
     norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
     if at_rest and sw[b + _C_FAULT] == _OKI and sw[b + _C_COUNT] == 0.0 and math.isfinite(norm):
@@ -419,8 +419,9 @@ def _imu_checks(
     if fu & FIELDS_BARO == FIELDS_BARO and math.isfinite(pressure):
         sw[b + _C_LAST] = t
         sw[b + _C_SEEN] = 1.0
-        sw[_SCR] = pressure
-        if _stuck(sw, 3, _SCR, 1, sw[_K_BARO_N]):
+        pv = np.empty(1)
+        pv[0] = pressure
+        if _stuck(sw, 3, pv, sw[_K_BARO_N]):
             _declare(sw, t, 3, _STUCKI, _T_EQUAL, sw[b + _C_EQ] + 1.0, 0.0, 0.0)
     elif sw[b + _C_SEEN] != 0.0 and (t - sw[b + _C_LAST]) * 1e-6 > sw[_K_BARO_TO]:
         _declare(sw, t, 3, _TIMEOUTI, _T_NONE_FOR, (t - sw[b + _C_LAST]) * 1e-3, 0.0, 0.0)
@@ -445,7 +446,8 @@ def _check_gps(sw: Array, t: float, gate: bool) -> bool:
     b = 4 * _CH
     sw[b + _C_LAST] = t
     sw[b + _C_SEEN] = 1.0
-    if _stuck(sw, 4, _I_RAW, int(sw[_I_RAWN]), sw[_K_GPS_N]):
+    raw = sw[_I_RAW : _I_RAW + int(sw[_I_RAWN])].copy()
+    if _stuck(sw, 4, raw, sw[_K_GPS_N]):
         _declare(sw, t, 4, _STUCKI, _T_EQUAL_FIXES, sw[b + _C_EQ] + 1.0, 0.0, 0.0)
     eph = sw[_I_EPH]
     epv = sw[_I_EPV]
