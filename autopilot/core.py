@@ -79,9 +79,6 @@ from autopilot.navigator import Navigator, NavSettings
 from autopilot.offboard import OBL_ACTIONS, Offboard, attitude_wrench
 from autopilot.params import ParamStore
 from autopilot.sensor_fdi import (
-    CHECK_BARO_OK,
-    CHECK_GPS_BACK,
-    CHECK_GPS_OK,
     SENSOR_FDI_PARAMS,
     Sensor,
     SensorEvent,
@@ -677,30 +674,35 @@ class Autopilot:
         pos = est.pos
         t = imu.time_us
         c = self.commander
-        fix = gps_ned is not None and gps is not None and pos.initialised
-        if fix:
-            assert gps_ned is not None and gps is not None
-            p, v = gps_ned
-            fdi.load_fix(
-                p, v, (gps.lat_deg, gps.lon_deg, gps.alt_msl_m, *gps.vel_ned_m_s), pos.pos_ned_m, pos.vel_ned_m_s,
-                pos.pos_var_h_m2, pos.pos_var_v_m2, pos.vel_var_m2, gps.eph_m, gps.epv_m,
-            )  # fmt: skip
-        down = est.baro_down_m(imu)
-        baro = down is not None and pos.initialised and (pos._baro_offset_init or not pos.use_gps_height)
-        # one kernel call: the IMU checks, the GPS timeout, the fix (gated by the prediction unless
-        # the IMU failed: then GPS and baro are fused, not judged by it), the baro's innovation
-        r = fdi.frame_checks(
-            imu, not c.armed, fix, baro, down if down is not None else 0.0, pos.baro_offset_m,
-            pos.noise.baro_m**2, gps.epv_m if gps is not None else 0.0, pos._w,
-        )  # fmt: skip
+        fdi.update_imu(imu, at_rest=not c.armed)
+        fdi.gps_timeout(t)
         gps_use = gps_ned
-        if fix:
-            if r & CHECK_GPS_BACK:
+        # with a failed IMU the prediction is the model's: GPS and baro are fused, not judged by it
+        gate = fdi.fault_mask & 3 == 0  # neither the gyro (bit 0) nor the accelerometer (bit 1) faulty
+        if gps_ned is not None and gps is not None and pos.initialised:
+            p, v = gps_ned
+            raw = (gps.lat_deg, gps.lon_deg, gps.alt_msl_m, *gps.vel_ned_m_s)
+            was_faulty = fdi.faulty(_GPS)
+            ok = fdi.check_gps(
+                t, p, v, raw, pos.pos_ned_m, pos.vel_ned_m_s, pos.pos_var_h_m2, pos.pos_var_v_m2, pos.vel_var_m2,
+                gps.eph_m, gps.epv_m, gate,
+            )  # fmt: skip
+            if was_faulty and not fdi.faulty(_GPS):
                 pos.reset_horizontal(p, v)  # regained: back to the fix (the dead-reckoning drifted)
-            if not r & CHECK_GPS_OK:
+            if not ok:
                 gps_use = None
+        baro_ok = True
+        down = est.baro_down_m(imu)
+        if down is not None and pos.initialised and (pos._baro_offset_init or not pos.use_gps_height):
+            innov = down - pos.baro_offset_m - float(pos.X[0, 2])
+            epv = gps.epv_m if gps is not None else 0.0
+            var = pos.pos_var_v_m2 + pos.noise.baro_m**2 + epv * epv
+            faulty_before = fdi.faulty(_BARO)
+            baro_ok = fdi.check_baro(t, innov, var, gate)
+            if faulty_before:
+                fdi.baro_sample_good(t, fdi.baro_ratio <= 1.0 or fdi.faulty(_GPS))
         # Sensor numbers are the trust bits: gyro 1, accel 2, mag 4, baro 8, GPS 16
-        mask = ~((r & 31) | (r >> 5 & 3) | (0 if r & CHECK_BARO_OK else 8)) & 31
+        mask = ~(fdi.fault_mask | fdi.imu_odd_mask() | (0 if baro_ok else 8)) & 31
         self.trust = trust = _TRUST[mask]
         model_f = None
         if not trust.accel:
@@ -717,7 +719,7 @@ class Autopilot:
         if fdi.events:
             for ev in fdi.drain_events():
                 self._on_sensor_event(ev)
-        if r & 31 or self._pos_loss_us is not None:  # (otherwise no failsafe can apply)
+        if fdi.fault_mask or self._pos_loss_us is not None:  # (otherwise no failsafe can apply)
             self._sensor_failsafe(t)
 
     def _propagate_model_rates(self) -> tuple[float, float, float]:
