@@ -115,7 +115,7 @@ _TIMED = (
     ("sim: advance (physics, motors, faults)", "sim", "advance"),
     ("autopilot: on_frame (all of the autopilot core)", "ap", "on_frame"),
     ("  estimator (attitude + position filters)", "ap.estimator", "step"),
-    ("  sensor fault checks (IMU, baro, GPS: one kernel)", "ap.sensor_fdi", "frame_checks"),
+    ("  sensor fault checks (IMU; baro and GPS in the glue)", "ap.sensor_fdi", "update_imu"),
     ("  commander", "ap.commander", "update"),
     ("  position + attitude + rate control + allocation (one kernel)", "ap.pos_ctrl", "update_allocate"),
     # (the loops one by one: only while the autotuner or an offboard attitude flies)
