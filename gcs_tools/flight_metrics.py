@@ -126,6 +126,7 @@ class DetectionTracker:
         self.declared: set[int] = set()
         self.est_03: float | None = None
         self.err_max: float | None = None
+        self._from_us = onset_us + round(LAMBDA_ERR_AT_S * 1e6)  # estimates from this time on
 
     def detection(self, rotor0: int, time_us: int) -> None:
         """A rotor (0-based) declared failed at ``time_us``."""
@@ -135,7 +136,7 @@ class DetectionTracker:
 
     def estimate(self, time_us: int, effectiveness_est: tuple[float, ...]) -> None:
         """The detector's effectiveness estimates (per rotor, 1 = healthy) at ``time_us``."""
-        if not self.faulty or time_us < self.onset_us + round(LAMBDA_ERR_AT_S * 1e6):
+        if time_us < self._from_us or not self.faulty:
             return
         e = float(effectiveness_est[self.faulty[0] - 1]) - self.lam_true
         if self.est_03 is None:

@@ -12,8 +12,9 @@ import gc
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from typing import Any
 
+from autopilot.control_types import FlightState, WrenchSetpoint
 from autopilot.core import Autopilot
 from autopilot.interfaces import AckResult, BatteryState, CommandOutcome, StatusText, VehicleCommand
 from autopilot.params import ParamStore
@@ -26,28 +27,122 @@ from ftc_common.gc_pacing import GcPacer
 from ftc_common.vehicle import VehicleParams, load_vehicle
 from sim.config import SimConfig
 from sim.physics import RigidBodyState
+from sim.sensors import TruthValues
 from sim.simulator import Simulator
 
 NAN = math.nan
 
 
-@dataclass
-class FlightLog:
-    """Per-frame record of truth and autopilot state (simulated time)."""
+# a frame's autopilot record in a FlightLog: (state or None, speed_cmd, rotor speeds, wrench, controller)
+ApRow = tuple[FlightState | None, tuple[float, ...], tuple[float, ...], WrenchSetpoint, str]
 
-    t_s: list[float] = field(default_factory=list)
-    pos_true: list[tuple[float, float, float]] = field(default_factory=list)
-    vel_true: list[tuple[float, float, float]] = field(default_factory=list)
-    quat_true: list[tuple[float, float, float, float]] = field(default_factory=list)
-    omega_true: list[tuple[float, float, float]] = field(default_factory=list)
-    pos_est: list[tuple[float, float, float]] = field(default_factory=list)
-    quat_est: list[tuple[float, float, float, float]] = field(default_factory=list)
-    speed_cmd: list[tuple[float, ...]] = field(default_factory=list)
-    rotor_speed: list[tuple[float, ...]] = field(default_factory=list)
-    torque_sp: list[tuple[float, float, float]] = field(default_factory=list)
-    thrust_sp: list[float] = field(default_factory=list)
-    controller: list[str] = field(default_factory=list)
-    texts: list[StatusText] = field(default_factory=list)
+
+class FlightLog:
+    """Per-frame record of truth and autopilot state (simulated time).
+
+    A frame appends its ground truth (the simulator's :data:`~sim.sensors.TruthValues`, the
+    fields of :class:`~ftc_common.messages.GroundTruth` in order) and, with ``autopilot`` (the
+    default), one tuple of the autopilot's state, commands, the true rotor speeds, its wrench set
+    point and controller: two appends a frame, the records the frame made anyway (all immutable).
+    The columns (``t_s``, ``pos_true``, ... as lists, one item per frame; ``pos_est`` /
+    ``quat_est`` on the frames that had an estimate) are built when read, extended from the frames
+    appended since the last read (so that a per-frame predicate reading one costs O(1) a frame)."""
+
+    def __init__(self, autopilot: bool = True) -> None:
+        self.autopilot = autopilot
+        self.truth_rows: list[TruthValues] = []
+        self.ap_rows: list[ApRow] = []
+        self.texts: list[StatusText] = []
+        self._cols: dict[str, list[Any]] = {}
+        self._done: dict[str, int] = {}
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> FlightLog:
+        """A copy with its own lists (the rows are immutable: shared)."""
+        new = FlightLog(self.autopilot)
+        memo[id(self)] = new
+        new.truth_rows = list(self.truth_rows)
+        new.ap_rows = list(self.ap_rows)
+        new.texts = list(self.texts)
+        return new
+
+    def _column(self, name: str, rows: list[Any], get: Callable[[Any], Any], skip_none: bool = False) -> list[Any]:
+        col = self._cols.get(name)
+        if col is None:
+            col = self._cols[name] = []
+        k = self._done.get(name, 0)
+        if k < len(rows):
+            new = rows[k:]
+            if skip_none:
+                col.extend(get(r) for r in new if r[0] is not None)
+            else:
+                col.extend(map(get, new))
+            self._done[name] = len(rows)
+        return col
+
+    def _ap(self, name: str, get: Callable[[ApRow], Any], skip_none: bool = False) -> list[Any]:
+        if not self.autopilot:
+            raise ValueError(f"FlightLog.{name}: this log records the ground truth only (autopilot=False)")
+        return self._column(name, self.ap_rows, get, skip_none)
+
+    @property
+    def t_s(self) -> list[float]:
+        """Simulated time of each frame [s]."""
+        return self._column("t_s", self.truth_rows, lambda r: r[0] * 1e-6)
+
+    @property
+    def pos_true(self) -> list[tuple[float, float, float]]:
+        """True position NED [m]."""
+        return self._column("pos_true", self.truth_rows, lambda r: r[3])
+
+    @property
+    def vel_true(self) -> list[tuple[float, float, float]]:
+        """True velocity NED [m/s]."""
+        return self._column("vel_true", self.truth_rows, lambda r: r[4])
+
+    @property
+    def quat_true(self) -> list[tuple[float, float, float, float]]:
+        """True attitude, quaternion wxyz body FRD to NED."""
+        return self._column("quat_true", self.truth_rows, lambda r: r[1])
+
+    @property
+    def omega_true(self) -> list[tuple[float, float, float]]:
+        """True body rates FRD [rad/s]."""
+        return self._column("omega_true", self.truth_rows, lambda r: r[2])
+
+    @property
+    def pos_est(self) -> list[tuple[float, float, float]]:
+        """The autopilot's position NED [m] (frames with an estimate only)."""
+        return self._ap("pos_est", lambda r: r[0].pos_ned_m, skip_none=True)  # type: ignore[union-attr]
+
+    @property
+    def quat_est(self) -> list[tuple[float, float, float, float]]:
+        """The autopilot's attitude, quaternion wxyz (frames with an estimate only)."""
+        return self._ap("quat_est", lambda r: r[0].quat_wxyz, skip_none=True)  # type: ignore[union-attr]
+
+    @property
+    def speed_cmd(self) -> list[tuple[float, ...]]:
+        """Commanded rotor speeds [rad/s]."""
+        return self._ap("speed_cmd", lambda r: r[1])
+
+    @property
+    def rotor_speed(self) -> list[tuple[float, ...]]:
+        """True rotor speeds at the frame's time [rad/s]."""
+        return self._ap("rotor_speed", lambda r: r[2])
+
+    @property
+    def torque_sp(self) -> list[tuple[float, float, float]]:
+        """The autopilot's torque set point FRD [N m]."""
+        return self._ap("torque_sp", lambda r: r[3].torque_n_m)
+
+    @property
+    def thrust_sp(self) -> list[float]:
+        """The autopilot's thrust set point [N]."""
+        return self._ap("thrust_sp", lambda r: r[3].thrust_n)
+
+    @property
+    def controller(self) -> list[str]:
+        """The controller flown (nominal, ftc_partial, mpc_spin, ...)."""
+        return self._ap("controller", lambda r: r[4])
 
 
 class InProcessPair:
@@ -62,7 +157,7 @@ class InProcessPair:
         sim_config: SimConfig | None = None,
         params: dict[str, float] | None = None,
         model: VehicleParams | None = None,
-        log: bool = True,
+        log: bool | str = True,
         prepare: bool = True,
         pace_gc: bool = False,
         ulog: Callable[[], Sink | None] | None = None,
@@ -93,7 +188,9 @@ class InProcessPair:
             # as the autopilot process does: the collector's passes between frames, not inside
             # them (the automatic collector stays off until close(); process-wide)
             self.gc_pacer.start()
-        self.log = FlightLog() if log else None
+        # ``log``: True records truth and the autopilot (:class:`FlightLog`), "truth" the ground truth only
+        self.log = FlightLog(autopilot=log != "truth") if log else None
+        self._pace_gc = pace_gc
         # ``ulog``: where the autopilot's ULog of each arming goes, as in the process
         self.ulog = FlightLogger(self.params, (model or v).n_rotors, ulog) if ulog is not None else None
         self.ulog_s = 0.0  # CPU time spent in the logger [s] (time.thread_time)
@@ -103,46 +200,42 @@ class InProcessPair:
         return self.sim.time_us * 1e-6
 
     def step(self) -> None:
-        fr = self.sim.sensor_frame()
-        bat = None
-        if fr.battery is not None:
-            b = fr.battery
-            bat = BatteryState(b.voltage_v, b.current_a, b.remaining_pct / 100.0, b.consumed_mah)
+        """One frame: the simulator's frame to the autopilot, its requests to the simulator, the
+        log and the texts, the simulator advanced with the autopilot's answer."""
+        sim = self.sim
+        ap = self.ap
+        fr = sim.sensor_frame()
+        b = fr.battery
+        bat = None if b is None else BatteryState(b.voltage_v, b.current_a, b.remaining_pct / 100.0, b.consumed_mah)
         imu = fr.imu
-        tr = fr.truth
-        cmd = self.ap.on_frame(imu, fr.gps, tr, bat, fr.esc)
-        for req in self.ap.sim_requests:
-            p = req.params
-            self.sim.inject(p[0], p[1], p[2], p[3], p[4])
-        self.ap.sim_requests.clear()
-        if self.log is not None:
-            lg = self.log
-            lg.t_s.append(tr.time_us * 1e-6)
-            lg.pos_true.append(tr.pos_ned_m)
-            lg.vel_true.append(tr.vel_ned_m_s)
-            lg.quat_true.append(tr.quat_wxyz)
-            lg.omega_true.append(tr.omega_frd_rad_s)
-            st = self.ap.state
-            if st is not None:
-                lg.pos_est.append(st.pos_ned_m)
-                lg.quat_est.append(st.quat_wxyz)
-            lg.speed_cmd.append(self.ap.speed_cmd)
-            lg.rotor_speed.append(tuple(float(w) for w in self.sim.state.rotor_speed_rad_s))
-            lg.torque_sp.append(self.ap.wrench.torque_n_m)
-            lg.thrust_sp.append(self.ap.wrench.thrust_n)
-            lg.controller.append(self.ap.controller)
-        if self.log is not None or self.ulog is not None:
-            texts = self.ap.drain_texts()
-            if self.log is not None:
-                self.log.texts.extend(texts)
-            if self.ulog is not None:
+        cmd = ap.on_frame(imu, fr.gps, fr.truth, bat, fr.esc)
+        reqs = ap.sim_requests
+        if reqs:
+            for req in reqs:
+                p = req.params
+                sim.inject(p[0], p[1], p[2], p[3], p[4])
+            reqs.clear()
+        lg = self.log
+        if lg is not None:
+            lg.truth_rows.append(fr.truth_values)
+            if lg.autopilot:
+                lg.ap_rows.append((ap.state, ap.speed_cmd, sim.rotor_speeds(), ap.wrench, ap.controller))
+        ulog = self.ulog
+        if lg is not None or ulog is not None:
+            com = ap.commander
+            # (drain_texts only when a text is waiting: the usual frame has none)
+            texts = ap.drain_texts() if ap.texts or com.texts or com.nav.texts else []
+            if lg is not None and texts:
+                lg.texts.extend(texts)
+            if ulog is not None:
                 t0 = time.thread_time()
                 for text in texts:
-                    self.ulog.text(text)
-                self.ulog.on_frame(self.ap, imu)
+                    ulog.text(text)
+                ulog.on_frame(ap, imu)
                 self.ulog_s += time.thread_time() - t0
-        self.sim.advance(cmd)
-        self.gc_pacer.idle()
+        sim.advance(cmd)
+        if self._pace_gc:
+            self.gc_pacer.idle()
 
     def close(self) -> None:
         """Close the ULog (if any); turn the automatic garbage collector back on if ``pace_gc``

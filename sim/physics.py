@@ -121,7 +121,7 @@ class RigidBodyState:
 
     @staticmethod
     def from_array(x: Array) -> RigidBodyState:
-        f = [float(a) for a in x]
+        f = x.tolist()  # (Python floats, as float() of each)
         return RigidBodyState(
             pos_ned_m=(f[0], f[1], f[2]),
             vel_ned_m_s=(f[3], f[4], f[5]),

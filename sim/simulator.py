@@ -342,6 +342,11 @@ class Simulator:
         """Copy of the flat physics state (layout ``physics.IDX_*``)."""
         return self._x.copy()
 
+    def rotor_speeds(self) -> tuple[float, ...]:
+        """The rotor speeds now [rad/s] (signed, as in the state; a tuple of Python floats)."""
+        o = self._o_x + physics.IDX_ROTOR
+        return tuple(self._ws[o : o + self._n].tolist())
+
     @property
     def max_tilt_deg(self) -> float:
         """The largest tilt at the end of a frame so far [deg]."""
