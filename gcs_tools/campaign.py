@@ -507,7 +507,7 @@ def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dic
     params = {"SYS_FAILURE_EN": 1.0, "MIS_TAKEOFF_ALT": f.alt_m, **CONDITION_PARAMS[f.condition]}
     e = f.model_error
     model = v.scaled(mass=1.0 + e, inertia=1.0 - e) if e > 0.0 else None
-    pair = InProcessPair(v, seed=f.seed, sim_config=cfg, params=params, model=model, log="truth")
+    pair = InProcessPair(v, seed=f.seed, sim_config=cfg, params=params, model=model, log="truth", reuse_prepared=True)
     lg = pair.log
     assert lg is not None
     ap = pair.ap

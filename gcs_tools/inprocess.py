@@ -8,6 +8,7 @@ works use the real processes over UDP.
 
 from __future__ import annotations
 
+import copy
 import gc
 import math
 import time
@@ -31,6 +32,10 @@ from sim.sensors import TruthValues
 from sim.simulator import Simulator
 
 NAN = math.nan
+PREPARED_KEEP = 8  # prepared autopilot cores kept per process for ``reuse_prepared``
+# process-wide: (model, parameters set) -> a prepared autopilot core before its first frame
+_prepared: dict[tuple[object, ...], Autopilot] = {}
+_warmed: set[VehicleParams] = set()  # models whose kernels this process has warmed up
 
 
 # a frame's autopilot record in a FlightLog: (state or None, speed_cmd, rotor speeds, wrench, controller)
@@ -148,7 +153,14 @@ class FlightLog:
 class InProcessPair:
     """A simulator and an autopilot stepped together in lockstep. With ``prepare`` (default) the
     autopilot builds its failure controllers ahead, as its process does before the first frame
-    (:meth:`~autopilot.core.Autopilot.prepare_spin`; ``prepare_s``: the wall time it took)."""
+    (:meth:`~autopilot.core.Autopilot.prepare_spin`; ``prepare_s``: the wall time it took).
+
+    ``reuse_prepared`` (with ``prepare``; for many flights in one process, e.g. a campaign's
+    worker): the autopilot core is a copy of one prepared before for the same model and
+    parameters (kept per process, :data:`PREPARED_KEEP` of them), taken before its first frame: a
+    copy flies as the original (its MPCs are set up anew, unsolved), for ~0.04 s of CPU instead
+    of the ~0.25 s the preparation takes. The kernels' warm-up runs once per process and model
+    either way (again it would find everything compiled)."""
 
     def __init__(
         self,
@@ -161,24 +173,39 @@ class InProcessPair:
         prepare: bool = True,
         pace_gc: bool = False,
         ulog: Callable[[], Sink | None] | None = None,
+        reuse_prepared: bool = False,
     ) -> None:
         one_blas_thread()  # as the processes run (process-wide)
         v = load_vehicle(vehicle) if isinstance(vehicle, str) else vehicle
         self.vehicle = v
         self.sim = Simulator(v, sim_config or SimConfig(), seed)
-        self.params = ParamStore()
-        for k, val in (params or {}).items():
-            res = self.params.set(k, val)
-            if not res.ok:
-                raise ValueError(f"parameter {k}={val}: {res.reason}")
-        self.ap = Autopilot(model or v, self.params)
+        m = model or v
+        key = (m, tuple(sorted((params or {}).items())))
+        ready = _prepared.get(key) if prepare and reuse_prepared else None
         self.prepare_s = 0.0
         self.gc_pacer = GcPacer()
+        t0 = time.perf_counter()
+        if ready is not None:
+            self.ap = copy.deepcopy(ready)
+            self.params = self.ap.params
+        else:
+            self.params = ParamStore()
+            for k, val in (params or {}).items():
+                res = self.params.set(k, val)
+                if not res.ok:
+                    raise ValueError(f"parameter {k}={val}: {res.reason}")
+            self.ap = Autopilot(m, self.params)
         if prepare:  # as the autopilot process does before its first frame
-            t0 = time.perf_counter()
-            warm_up(model or v)
-            for _ in self.ap.prepare_spin(shared_store()):
-                pass
+            if m not in _warmed:
+                warm_up(m)
+                _warmed.add(m)
+            if ready is None:
+                for _ in self.ap.prepare_spin(shared_store()):
+                    pass
+                if reuse_prepared:
+                    while len(_prepared) >= PREPARED_KEEP:
+                        _prepared.pop(next(iter(_prepared)))
+                    _prepared[key] = copy.deepcopy(self.ap)
             self.prepare_s = time.perf_counter() - t0
             # what exists now (the prepared controllers, earlier flights' data) is kept out of the
             # cyclic collector: a generation-2 pass over it inside a frame cost 0.1-0.5 s of CPU
