@@ -41,9 +41,12 @@ import tomllib
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from gcs_tools.flight_metrics import DetectionTracker
 
 NAN = math.nan
 FAULTS = ("none", "partial", "complete", "two_opposing")
@@ -486,95 +489,172 @@ def _metrics(f: Flight, m: _Measured) -> dict[str, Any]:
     }
 
 
+PREFIXES_KEEP = 4  # flights flown to their onset kept per worker process (:func:`_fly_inprocess`)
+SHARE_PREFIXES = True  # False: every flight flies its frames before the onset itself (tests)
+_prefixes: dict[tuple[object, ...], _InProcessFlight] = {}
+
+
+def prefix_key(f: Flight) -> tuple[object, ...]:
+    """What a flight is, up to the frame its fault hits: flights with the same key fly the same
+    frames until then (the fault, its rotor and lambda, the duration aside)."""
+    return (f.vehicle, f.condition, f.fault_at_s, f.gust_m_s, f.model_error, f.alt_m, f.seed)
+
+
+class _InProcessFlight:
+    """A flight on the in-process pair and its loop's state (a copy flies on as the original)."""
+
+    def __init__(self, f: Flight) -> None:
+        from ftc_common.vehicle import load_vehicle
+        from gcs_tools.inprocess import InProcessPair
+        from sim.config import SimConfig, WindConfig
+
+        v = load_vehicle(f.vehicle)
+        cfg = SimConfig(wind=WindConfig(gust_std_m_s=f.gust_m_s))  # the fault: added at its onset
+        params = {"SYS_FAILURE_EN": 1.0, "MIS_TAKEOFF_ALT": f.alt_m, **CONDITION_PARAMS[f.condition]}
+        e = f.model_error
+        model = v.scaled(mass=1.0 + e, inertia=1.0 - e) if e > 0.0 else None
+        self.pair = InProcessPair(
+            v, seed=f.seed, sim_config=cfg, params=params, model=model, log="truth", reuse_prepared=True
+        )
+        self.condition = f.condition
+        self.onset_us, self.land_us = round(f.fault_at_s * 1e6), round(f.duration_s * 1e6)
+        self.armed = self.cond_started = self.at_fault = self.landing = False
+        self.frames = 0
+        self.detections: list[tuple[int, int]] = []  # before the tracker: (rotor 0-based, time_us) declared
+        self.tracker: DetectionTracker | None = None  # the flight's own, from its fault on
+        self.hold = np.zeros(3)
+        self.speed = self.climb = NAN
+        self.controller = ""
+
+    @property
+    def shareable(self) -> bool:
+        """Whether copies of this flight fly on exactly as it would: nothing detected yet, the
+        nominal controller (a failure controller's OSQP copy would start its step size anew)."""
+        return not self.detections and self.pair.ap.spin is None and self.pair.ap.controller == "nominal"
+
+    def run(self, end_us: int, w0: float, wall_limit_s: float, before_onset: bool = False) -> None:
+        """Fly frames until ``end_us`` or the disarm after the landing command (``before_onset``:
+        only the frames before the one the fault hits)."""
+        from autopilot.interfaces import AckResult
+        from ftc_common.px4 import Px4Mode
+
+        pair = self.pair
+        sim = pair.sim
+        ap = pair.ap
+        com = ap.commander
+        onset_us, land_us = self.onset_us, self.land_us
+        tracker = self.tracker
+        stop_us = onset_us - sim.frame_period_us if before_onset else end_us
+        step = pair.step
+        while sim.time_us < end_us:
+            t_us = sim.time_us
+            if before_onset and t_us > stop_us:
+                return
+            self.frames += 1
+            if self.frames % 250 == 0 and time.monotonic() - w0 > wall_limit_s:
+                raise FlightOverrunError(f"wall-time limit {wall_limit_s:g} s overrun at {t_us * 1e-6:.1f} s simulated")
+            if not self.armed and t_us < land_us and ap.prearm().ok:
+                if pair.command(400, 1.0, 0.0).result != AckResult.ACCEPTED:
+                    raise RuntimeError(f"arm refused at {t_us * 1e-6:.2f} s")
+                if pair.command(22).result != AckResult.ACCEPTED:
+                    raise RuntimeError(f"takeoff refused at {t_us * 1e-6:.2f} s")
+                self.armed = True
+            if (
+                self.armed
+                and not self.cond_started
+                and t_us < onset_us
+                and com.mode == Px4Mode.AUTO_LOITER
+                and com.in_air
+            ):
+                self.cond_started = True
+                n, e_, d = sim.state.pos_ned_m
+                if self.condition == "moving":
+                    com.set_hold_target((n + 60.0, e_, d))
+                elif self.condition == "climbing":
+                    com.set_hold_target((n, e_, d - 30.0))
+            if not self.at_fault and t_us >= onset_us:
+                # the simulator applies the scheduled fault on this frame; hold where it hits
+                self.at_fault = True
+                st = sim.state
+                self.hold = np.array(st.pos_ned_m, dtype=float)
+                vel = st.vel_ned_m_s
+                self.speed, self.climb = math.hypot(vel[0], vel[1]), -vel[2]
+                if self.condition != "hover" and self.cond_started:
+                    h = self.hold
+                    com.set_hold_target((float(h[0]), float(h[1]), float(h[2])))
+            if not self.landing and t_us >= land_us:
+                self.landing = True
+                self.controller = ap.controller
+                pair.command(21)
+            if self.landing and not com.armed:
+                return
+            step()
+            fs = ap.fault_status
+            if fs is not None:
+                if tracker is None:
+                    self.detections += [(i, fs.time_us) for i in fs.newly_detected]
+                else:
+                    for i in fs.newly_detected:
+                        tracker.detection(i, fs.time_us)
+                    tracker.estimate(fs.time_us, fs.effectiveness_est)
+
+
 def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dict[str, Any]:
+    """The flight on the in-process pair, the fault scheduled in the simulator. The frames before
+    the one the fault hits are the same for every flight of a :func:`prefix_key`: a worker flies
+    them once and keeps the flight there (:data:`PREFIXES_KEEP`); every flight then flies on
+    from a copy of it (a copy of the whole pair: the same frames as the original would fly, so
+    a result does not depend on which flights a worker flew before)."""
+    import copy
+
     from autopilot.ftc.spin_controller import SpinController
-    from autopilot.interfaces import AckResult
-    from ftc_common.px4 import Px4Mode
-    from ftc_common.vehicle import load_vehicle
     from gcs_tools.flight_metrics import DetectionTracker
-    from gcs_tools.inprocess import InProcessPair
-    from sim.config import SimConfig, WindConfig
     from sim.faults import FailureType, FailureUnit, ScheduledFault
 
     w0 = time.monotonic()
-    v = load_vehicle(f.vehicle)
+    key = prefix_key(f)
+    start = _prefixes.get(key) if SHARE_PREFIXES else None
+    if start is None:
+        start = _InProcessFlight(f)
+        start.run(start.onset_us, w0, wall_limit_s, before_onset=True)
+        if SHARE_PREFIXES and start.shareable:
+            while len(_prefixes) >= PREFIXES_KEEP:
+                _prefixes.pop(next(iter(_prefixes)))
+            _prefixes[key] = start
+    fl = copy.deepcopy(start) if SHARE_PREFIXES and start.shareable else start
+    pair = fl.pair
     ftype = FailureType.WRONG if f.fault == "partial" else FailureType.OFF
-    faults = tuple(
-        ScheduledFault(f.fault_at_s, FailureUnit.SYSTEM_MOTOR, ftype, r, f.lam if f.fault == "partial" else NAN)
-        for r in f.failed
+    pair.sim.schedule(
+        tuple(
+            ScheduledFault(f.fault_at_s, FailureUnit.SYSTEM_MOTOR, ftype, r, f.lam if f.fault == "partial" else NAN)
+            for r in f.failed
+        )
     )
-    cfg = SimConfig(wind=WindConfig(gust_std_m_s=f.gust_m_s), faults=faults)
-    params = {"SYS_FAILURE_EN": 1.0, "MIS_TAKEOFF_ALT": f.alt_m, **CONDITION_PARAMS[f.condition]}
-    e = f.model_error
-    model = v.scaled(mass=1.0 + e, inertia=1.0 - e) if e > 0.0 else None
-    pair = InProcessPair(v, seed=f.seed, sim_config=cfg, params=params, model=model, log="truth", reuse_prepared=True)
+    fl.land_us = round(f.duration_s * 1e6)
+    tracker = fl.tracker = DetectionTracker(fl.onset_us, f.failed, f.lam)
+    for i, t_us in fl.detections:
+        tracker.detection(i, t_us)
+    fl.run(fl.land_us + round(land_timeout_s * 1e6), w0, wall_limit_s)
     lg = pair.log
     assert lg is not None
-    ap = pair.ap
-    com = ap.commander
-    onset_us, land_us = round(f.fault_at_s * 1e6), round(f.duration_s * 1e6)
-    end_us = land_us + round(land_timeout_s * 1e6)
-    tracker = DetectionTracker(onset_us, f.failed, f.lam)
-    armed = cond_started = at_fault = landing = False
-    hold = np.zeros(3)
-    speed = climb = NAN
-    controller = ""
-    frames = 0
-    while pair.sim.time_us < end_us:
-        t_us = pair.sim.time_us
-        frames += 1
-        if frames % 250 == 0 and time.monotonic() - w0 > wall_limit_s:
-            raise FlightOverrunError(f"wall-time limit {wall_limit_s:g} s overrun at {t_us * 1e-6:.1f} s simulated")
-        if not armed and t_us < land_us and ap.prearm().ok:
-            if pair.command(400, 1.0, 0.0).result != AckResult.ACCEPTED:
-                raise RuntimeError(f"arm refused at {t_us * 1e-6:.2f} s")
-            if pair.command(22).result != AckResult.ACCEPTED:
-                raise RuntimeError(f"takeoff refused at {t_us * 1e-6:.2f} s")
-            armed = True
-        if armed and not cond_started and t_us < onset_us and com.mode == Px4Mode.AUTO_LOITER and com.in_air:
-            cond_started = True
-            n, e_, d = pair.sim.state.pos_ned_m
-            if f.condition == "moving":
-                com.set_hold_target((n + 60.0, e_, d))
-            elif f.condition == "climbing":
-                com.set_hold_target((n, e_, d - 30.0))
-        if not at_fault and t_us >= onset_us:
-            # the simulator applies the scheduled fault on this frame; hold where it hits
-            at_fault = True
-            hold = np.array(pair.sim.state.pos_ned_m, dtype=float)
-            vel = pair.sim.state.vel_ned_m_s
-            speed, climb = math.hypot(vel[0], vel[1]), -vel[2]
-            if f.condition != "hover" and cond_started:
-                com.set_hold_target((float(hold[0]), float(hold[1]), float(hold[2])))
-        if not landing and t_us >= land_us:
-            landing = True
-            controller = ap.controller
-            pair.command(21)
-        if landing and not com.armed:
-            break
-        pair.step()
-        fs = ap.fault_status
-        if fs is not None:
-            for i in fs.newly_detected:
-                tracker.detection(i, fs.time_us)
-            tracker.estimate(fs.time_us, fs.effectiveness_est)
-    spin = ap.spin
+    spin = pair.ap.spin
     rho = spin.config.rho if isinstance(spin, SpinController) else NAN
+    land_us = fl.land_us
     tds = [td for td in pair.sim.touchdowns if td.time_us >= land_us]
     m = _Measured(
         t_s=np.array(lg.t_s),
         pos=np.array(lg.pos_true),
         quat=np.array(lg.quat_true),
         omega=np.array(lg.omega_true),
-        onset_s=onset_us * 1e-6,
+        onset_s=fl.onset_us * 1e-6,
         land_s=land_us * 1e-6,
-        hold_ned_m=hold,
-        speed_at_fault=speed,
-        climb_at_fault=climb,
+        hold_ned_m=fl.hold,
+        speed_at_fault=fl.speed,
+        climb_at_fault=fl.climb,
         detection=tracker.result(),
         spinning=isinstance(spin, SpinController),
         rho=rho,
-        controller=controller,
+        controller=fl.controller,
         touchdown=(tds[-1].vertical_speed_m_s, tds[-1].tilt_deg) if tds else None,
         crashed=pair.sim.crashed,
         sim_s=pair.t_s,
@@ -1041,6 +1121,9 @@ def _dispatch(
     last_write = time.monotonic()
     bar = tqdm(total=len(todo), unit="flight", disable=not progress, file=log, smoothing=0.1)
     futures: list[Any] = []
+    # flights that fly the same frames up to their onset one after the other (Dask runs tasks
+    # about in the order submitted): a worker flies those frames once for them (_fly_inprocess)
+    todo = sorted(todo, key=lambda f: repr(prefix_key(f)))
     try:
         futures = [
             client.submit(run_flight, f, transport, spec.wall_limit_s, spec.land_timeout_s, pure=False) for f in todo

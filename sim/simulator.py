@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numba
@@ -466,6 +466,17 @@ class Simulator:
         self.crashed = self.crashed or crash
 
     # ---- faults ---------------------------------------------------------------------------
+    def schedule(self, faults: tuple[ScheduledFault, ...]) -> None:
+        """Add scheduled faults, as if they had been in ``config.faults`` from the start (e.g. for
+        a copy of a simulator flown up to the frame before their onset): each applies at the start
+        of the physics step it begins before, in :meth:`advance` (one due now: at the next
+        advance). Before its onset the flight is the same either way: a frame with a fault
+        pending makes the same kernel call as one without."""
+        if not faults:
+            return
+        self.config = replace(self.config, faults=tuple(self.config.faults) + tuple(faults))
+        self._schedule = sorted(self._schedule + list(faults), key=lambda f: f.onset_us)
+
     def _apply_due_faults(self) -> None:
         while self._schedule and self._schedule[0].onset_us <= self.time_us:
             f = self._schedule.pop(0)
