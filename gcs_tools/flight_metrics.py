@@ -14,8 +14,6 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ftc_common.rotation import quat_to_dcm
-
 NAN = math.nan
 AXIS_BOUND_DEG = 5.0  # axis settle: last time the primary axis was further than this from the vertical
 RMS_FROM_S = 3.0  # drift RMS from this long after the onset
@@ -25,14 +23,26 @@ LAMBDA_ERR_AT_S = 0.3  # lambda estimate error sampled this long after the onset
 def axis_angle_deg(quat_wxyz: npt.ArrayLike, n_frd: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Angle [deg] between the body axis ``n_frd`` rotated to NED and the world up (-z).
 
-    ``quat_wxyz``: (N, 4) body->world quaternions; returns (N,)."""
+    ``quat_wxyz``: (N, 4) body->world quaternions; returns (N,). (The rotation matrices of
+    :func:`~ftc_common.rotation.quat_to_dcm`, element by element, and their products with the
+    axis in one stacked ``matmul``; the angle with ``math`` per sample: the values of a loop of
+    ``quat_to_dcm(q) @ n``, ``math.acos``, ``math.degrees``.)"""
     q_all = np.asarray(quat_wxyz, dtype=float).reshape(-1, 4)
     n = np.asarray(n_frd, dtype=float)
-    out = np.empty(len(q_all))
-    for k, q in enumerate(q_all):
-        n_w = quat_to_dcm(q) @ n
-        out[k] = math.degrees(math.acos(max(-1.0, min(1.0, -float(n_w[2])))))
-    return out
+    w, x, y, z = q_all[:, 0], q_all[:, 1], q_all[:, 2], q_all[:, 3]
+    r = np.empty((len(q_all), 3, 3))
+    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    r[:, 0, 1] = 2 * (x * y - w * z)
+    r[:, 0, 2] = 2 * (x * z + w * y)
+    r[:, 1, 0] = 2 * (x * y + w * z)
+    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    r[:, 1, 2] = 2 * (y * z - w * x)
+    r[:, 2, 0] = 2 * (x * z - w * y)
+    r[:, 2, 1] = 2 * (y * z + w * x)
+    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    up = (r @ n)[:, 2].tolist()
+    acos, degrees = math.acos, math.degrees
+    return np.array([degrees(acos(max(-1.0, min(1.0, -u)))) for u in up], dtype=float)
 
 
 def settle_time(t_s: npt.ArrayLike, err: npt.ArrayLike, bound: float) -> float:

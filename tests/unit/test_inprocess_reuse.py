@@ -119,3 +119,18 @@ def test_flights_flown_on_from_a_shared_onset_are_the_flights_flown_whole(monkey
     campaign._prefixes.clear()
     assert [r["error"] for r in shared] == ["", ""] and [r["detected"] for r in shared] == [True, False]
     assert _same(shared[0], whole[0]) and _same(shared[1], whole[1])
+
+
+def test_axis_angle_is_the_per_sample_rotation_loop() -> None:
+    from ftc_common.rotation import quat_to_dcm
+    from gcs_tools.flight_metrics import axis_angle_deg
+
+    rng = np.random.default_rng(0)
+    q = rng.standard_normal((2000, 4))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    q[:5] = (1.0, 0.0, 0.0, 0.0)  # level: the axis -z at 0 deg (the clip at -1)
+    for n in ((0.0, 0.0, -1.0), (0.3, -0.2, -0.93)):
+        nv = np.asarray(n)
+        # the loop it replaced (gcs_tools/flight_metrics.py before issue 15)
+        ref = [math.degrees(math.acos(max(-1.0, min(1.0, -float((quat_to_dcm(qk) @ nv)[2]))))) for qk in q]
+        assert np.array_equal(axis_angle_deg(q, n), np.array(ref))
