@@ -99,6 +99,7 @@ def split(spec: CampaignSpec) -> None:
         print("--split: the spec has none of the mix's flights (seed 1)")
         return
     acc = {"sim": 0.0, "ap": 0.0, "setup": 0.0, "metrics": 0.0}
+    flown = [0]  # frames flown (autopilot frames): fewer than the flight's when it starts from a shared onset
     tt = time.thread_time
     saved: list[tuple[Any, str, Any]] = []
 
@@ -117,6 +118,13 @@ def split(spec: CampaignSpec) -> None:
     wrap(Simulator, "sensor_frame", "sim")
     wrap(Simulator, "advance", "sim")
     wrap(Autopilot, "on_frame", "ap")
+    on_frame = Autopilot.on_frame
+
+    def counted(*a: Any, **k: Any) -> Any:
+        flown[0] += 1
+        return on_frame(*a, **k)
+
+    Autopilot.on_frame = counted  # type: ignore[method-assign]
     wrap(InProcessPair, "__init__", "setup")
     wrap(campaign, "_metrics", "metrics")
     n = 100_000
@@ -129,7 +137,7 @@ def split(spec: CampaignSpec) -> None:
         load = os.getloadavg()[0]
         print(f"CPU split per flight, seed 1, in this process; load {load:.1f}; a thread_time call {timer_us:.2f} us")
         hdr = (
-            f"{'flight':<13} {'sim s':>6} {'frames':>6} {'CPU s':>6} {'sim/CPU':>8} | {'sim us':>6} {'core us':>7} "
+            f"{'flight':<13} {'sim s':>6} {'flown':>6} {'CPU s':>6} {'sim/CPU':>8} | {'sim us':>6} {'core us':>7} "
             f"{'harness us':>10} | {'sim %':>5} {'core %':>6} {'harn. %':>7} | {'setup s':>7} {'metrics s':>9}"
         )
         print(hdr)
@@ -137,10 +145,11 @@ def split(spec: CampaignSpec) -> None:
         for name, f in flights:
             for k in acc:
                 acc[k] = 0.0
+            flown[0] = 0
             c0 = tt()
             row = run_flight(f)
             cpu = tt() - c0
-            frames = round(float(row["sim_s"]) / 0.004)
+            frames = max(1, flown[0])
             harness = cpu - sum(acc.values())
             per = [acc["sim"] / frames * 1e6, acc["ap"] / frames * 1e6, harness / frames * 1e6]
             loop = sum(per)
@@ -154,9 +163,11 @@ def split(spec: CampaignSpec) -> None:
         for owner, name, fn in saved:
             setattr(owner, name, fn)
     print()
-    print("sim / core / harness us: CPU per frame in the simulator's two calls, the autopilot core, the rest of the")
-    print("loop (pair glue, log, campaign loop, the other timer calls); %: of the frame loop; setup: the pair's")
-    print("construction (the prepared autopilot core, the simulator); metrics: after the flight")
+    print("flown: frames this flight flew (the campaign's flights of one seed share the frames before their")
+    print("onset: the unmeasured first flight flew them); sim / core / harness us: CPU per frame flown in the")
+    print("simulator's two calls, the autopilot core, the rest of the loop (pair glue, log, campaign loop, the copy")
+    print("at the onset, the other timer calls); %: of the frame loop; setup: the pair's construction (the prepared")
+    print("autopilot core, the simulator); metrics: after the flight")
 
 
 def _comparable_rows(rows: list[dict[str, object]]) -> list[dict[str, object]]:
