@@ -21,7 +21,10 @@ the fault at ``fault_at_s``, then, at ``duration_s``, NAV_LAND until disarmed. B
 in-process pair with the fault scheduled in the simulator (deterministic: the same spec gives the
 same metric columns whatever the worker count or cluster); ``--transport udp`` flies the real
 processes on free ports and injects the fault with MAV_CMD_INJECT_FAILURE. Metrics are those of
-:mod:`gcs_tools.flight_metrics` (shared with the benches).
+:mod:`gcs_tools.flight_metrics` (shared with the benches). In process, the flights that fly the
+same frames up to their onset (:func:`prefix_key`) share them: a worker flies them once and every
+such flight flies on from a copy (the same frames, so the same results), and a worker copies its
+prepared autopilot core instead of preparing one per flight.
 """
 
 from __future__ import annotations
