@@ -10,7 +10,7 @@ from __future__ import annotations
 import copy
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numba
@@ -342,6 +342,11 @@ class Simulator:
         """Copy of the flat physics state (layout ``physics.IDX_*``)."""
         return self._x.copy()
 
+    def rotor_speeds(self) -> tuple[float, ...]:
+        """The rotor speeds now [rad/s] (signed, as in the state; a tuple of Python floats)."""
+        o = self._o_x + physics.IDX_ROTOR
+        return tuple(self._ws[o : o + self._n].tolist())
+
     @property
     def max_tilt_deg(self) -> float:
         """The largest tilt at the end of a frame so far [deg]."""
@@ -461,6 +466,17 @@ class Simulator:
         self.crashed = self.crashed or crash
 
     # ---- faults ---------------------------------------------------------------------------
+    def schedule(self, faults: tuple[ScheduledFault, ...]) -> None:
+        """Add scheduled faults, as if they had been in ``config.faults`` from the start (e.g. for
+        a copy of a simulator flown up to the frame before their onset): each applies at the start
+        of the physics step it begins before, in :meth:`advance` (one due now: at the next
+        advance). Before its onset the flight is the same either way: a frame with a fault
+        pending makes the same kernel call as one without."""
+        if not faults:
+            return
+        self.config = replace(self.config, faults=tuple(self.config.faults) + tuple(faults))
+        self._schedule = sorted(self._schedule + list(faults), key=lambda f: f.onset_us)
+
     def _apply_due_faults(self) -> None:
         while self._schedule and self._schedule[0].onset_us <= self.time_us:
             f = self._schedule.pop(0)
