@@ -210,8 +210,9 @@ def main() -> None:
     counts = [int(x) for x in args.workers.split(",")]
     print(f"{len(spec.flights)} flights per run, {os.cpu_count()} cores; wall figures depend on the load (shown)")
     hdr = (
-        f"{'workers':>7} {'load':>5} {'errors':>6} {'sim s':>6} {'wall s':>7} {'sim/wall':>9} "
-        f"{'flight wall':>11} {'flight CPU':>10} {'sim/CPU':>8} {'1000 fl.':>9} {'1000 fl. CPU':>12}"
+        f"{'workers':>7} {'load':>5} {'errors':>6} {'sim s':>6} {'flown':>6} {'wall s':>7} {'sim/wall':>9} "
+        f"{'flown/wall':>11} "
+        f"{'flight wall':>11} {'flight CPU':>10} {'flown/CPU':>9} {'1000 fl.':>9} {'1000 fl. CPU':>12}"
     )
     print(hdr)
     print("-" * len(hdr))
@@ -224,6 +225,8 @@ def main() -> None:
                 res = run_campaign(spec, Path(tmp), workers=n, progress=False)
                 rows = read_results(Path(tmp))
             sim = sum(float(r["sim_s"]) for r in rows if math.isfinite(float(r["sim_s"])))
+            # what the workers simulated: the flights of one seed share their frames before the onset
+            flown = sum(float(r["flown_s"]) for r in rows if math.isfinite(float(r["flown_s"])))
             fwall = sum(float(r["wall_s"]) for r in rows)
             fcpu = sum(float(r["cpu_s"]) for r in rows)
             thr = sim / res.wall_s
@@ -232,8 +235,9 @@ def main() -> None:
             # the same flights CPU-bound on n free cores, perfect scaling, no start-up
             est_cpu_min = 1000.0 * fcpu / max(1, len(rows)) / n / 60.0
             print(
-                f"{n:7d} {load:5.1f} {res.errors:6d} {sim:6.0f} {res.wall_s:7.1f} {thr:8.2f}x "
-                f"{fwall / len(rows):10.1f}s {fcpu / len(rows):9.1f}s {sim / fcpu:7.1f}x {est_min:6.0f} min "
+                f"{n:7d} {load:5.1f} {res.errors:6d} {sim:6.0f} {flown:6.0f} {res.wall_s:7.1f} {thr:8.2f}x "
+                f"{flown / res.wall_s:10.2f}x "
+                f"{fwall / len(rows):10.1f}s {fcpu / len(rows):9.1f}s {flown / fcpu:8.1f}x {est_min:6.0f} min "
                 f"{est_cpu_min:8.1f} min",
                 flush=True,
             )
@@ -251,8 +255,10 @@ def main() -> None:
                     print(f"scaling 1 -> {n} workers: {100 * ratio / n:.0f} % (throughput ratio {ratio:.2f})")
     print()
     print("load: 1-min load average at the start; sim/wall: aggregate throughput (cluster start included);")
+    print("flown: the simulated s the workers flew (the flights of one seed share their frames before the")
+    print("onset: a worker flies them once, the others fly on from a copy); flown/wall: that per wall s;")
     print("scaling: throughput / (n x the 1-worker throughput); flight wall / CPU: mean per flight on its worker;")
-    print("sim/CPU: simulated s per CPU s of a flight (one process on a free core); 1000 fl.: this mix at the")
+    print("flown/CPU: simulated s flown per CPU s of a flight (one process on a free core); 1000 fl.: this mix at the")
     print("campaign's wall time per flight; 1000 fl. CPU: at the flights' CPU time on n free cores (ideal scaling)")
 
 

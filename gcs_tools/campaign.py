@@ -63,7 +63,7 @@ CONDITION_PARAMS: dict[str, dict[str, float]] = {
     "climbing": {"MPC_Z_VEL_MAX_UP": CLIMBING_M_S},
 }
 TRANSPORTS = ("inprocess", "udp")
-TIMING_COLUMNS = ("wall_s", "cpu_s")  # the only columns that differ between runs of the same spec
+TIMING_COLUMNS = ("wall_s", "cpu_s", "flown_s")  # the only columns that differ between runs of the same spec
 ENGINE_ERROR = "engine: "  # prefix of an error the engine (not the flight) raised: retried on resume
 
 
@@ -363,6 +363,9 @@ METRIC_COLUMNS: dict[str, str] = {
     "sim_s": "float64",
     "wall_s": "float64",
     "cpu_s": "float64",  # CPU time of the worker process during the flight (UDP: the worker's only)
+    # simulated s this flight flew itself: less than sim_s when it flew on from a shared onset
+    # (the frames before its fault, flown once per worker for the flights of one prefix_key)
+    "flown_s": "float64",
     "error": "string",  # empty when the flight ran
 }
 FLIGHT_COLUMNS: dict[str, str] = {
@@ -422,6 +425,7 @@ def empty_metrics(error: str, wall_s: float = NAN, cpu_s: float = NAN) -> dict[s
         "sim_s": NAN,
         "wall_s": wall_s,
         "cpu_s": cpu_s,
+        "flown_s": NAN,
         "error": error,
     }
 
@@ -617,6 +621,7 @@ def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dic
     w0 = time.monotonic()
     key = prefix_key(f)
     start = _prefixes.get(key) if SHARE_PREFIXES else None
+    shared_s = 0.0 if start is None else start.pair.t_s  # simulated s this flight does not fly itself
     if start is None:
         start = _InProcessFlight(f)
         start.run(start.onset_us, w0, wall_limit_s, before_onset=True)
@@ -662,7 +667,7 @@ def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dic
         crashed=pair.sim.crashed,
         sim_s=pair.t_s,
     )
-    return _metrics(f, m)
+    return {**_metrics(f, m), "flown_s": pair.t_s - shared_s}
 
 
 _DETECTED_RE = re.compile(r"Motor (\d+) failure detected")
@@ -829,7 +834,7 @@ def _fly_udp(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dict[str,
         crashed=bool(summary.get("crashed", False)),
         sim_s=float(summary.get("sim_time_s", NAN)),
     )
-    return _metrics(f, m)
+    return {**_metrics(f, m), "flown_s": m.sim_s}
 
 
 def run_flight(
@@ -887,10 +892,12 @@ def read_results(out: Path) -> list[dict[str, Any]]:
         table = pq.read_table(p)
     except Exception as exc:  # pyarrow raises several types for a damaged file
         raise SpecError(f"{p}: not a readable parquet file: {exc}") from None
-    missing = set(COLUMNS) - set(table.column_names)
+    missing = set(COLUMNS) - set(table.column_names) - set(TIMING_COLUMNS)
     if missing:
         raise SpecError(f"{p}: not a campaign results table (missing columns {', '.join(sorted(missing))})")
-    return [dict(r) for r in table.select(list(COLUMNS)).to_pylist()]
+    present = [c for c in COLUMNS if c in table.column_names]
+    # a timing column added since the file was written (flown_s) reads as not measured
+    return [{c: r.get(c, NAN) for c in COLUMNS} for r in table.select(present).to_pylist()]
 
 
 def wilson_interval(k: int, n: int) -> tuple[float, float]:

@@ -104,7 +104,7 @@ def _same(a: dict[str, object], b: dict[str, object]) -> bool:
     def norm(v: object) -> object:
         return "nan" if isinstance(v, float) and math.isnan(v) else v
 
-    skip = {"wall_s", "cpu_s"}
+    skip = set(campaign.TIMING_COLUMNS)
     return {k: norm(v) for k, v in a.items() if k not in skip} == {k: norm(v) for k, v in b.items() if k not in skip}
 
 
@@ -119,6 +119,10 @@ def test_flights_flown_on_from_a_shared_onset_are_the_flights_flown_whole(monkey
     campaign._prefixes.clear()
     assert [r["error"] for r in shared] == ["", ""] and [r["detected"] for r in shared] == [True, False]
     assert _same(shared[0], whole[0]) and _same(shared[1], whole[1])
+    # the copy's flight flew only the frames after the onset (5 s): flown_s says so, sim_s does not
+    assert shared[0]["flown_s"] == whole[0]["flown_s"] == whole[0]["sim_s"]
+    assert shared[1]["sim_s"] == whole[1]["sim_s"]
+    assert abs(shared[1]["flown_s"] - (shared[1]["sim_s"] - 5.0)) < 0.01
 
 
 def test_axis_angle_is_the_per_sample_rotation_loop() -> None:
