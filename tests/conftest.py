@@ -1,7 +1,7 @@
-"""Suite-wide fixtures and the order the two xdist workers take the test files in.
+"""Suite-wide fixtures and the order the xdist workers take the test files in.
 
-The suite runs on two pytest-xdist workers, one test file at a time each (``addopts``:
-``--dist loadfile --no-loadscope-reorder``).
+The suite runs on pytest-xdist workers (three on the 2-core machine), one test file at a time each
+(``addopts``: ``-n 3 --dist loadfile --no-loadscope-reorder``).
 
 **The CPU while a realtime module runs.** A test module marked ``realtime`` (the free-running pair
 at ``--speed 1``, where the frame budget is wall time) must not share the CPU with another lockstep
@@ -15,12 +15,12 @@ soon as another thread wakes up on its core). Where the worker could not switch 
 unprivileged user whose ``RLIMIT_NICE`` forbids it), they take the lock as every other module.
 
 **The order.** xdist hands each worker the next file when it is almost done with its own. The
-files go out in the order of :func:`pytest_collection_modifyitems`: the realtime modules first
-(beside them the background modules, heaviest first), then the rest longest first, so that the
-suite does not end on one long file while the other worker idles (xdist's default order, by the
-number of tests in a file, sent the long one-test flights last). :data:`MODULE_SECONDS` are
-measured durations used only for that order: a wrong or missing figure costs balance, never a
-result (a file not listed counts 0.5 s a test)."""
+files go out in the order of :func:`pytest_collection_modifyitems`: the realtime modules first,
+on one worker, beside them the background modules on the others, heaviest first, then the rest
+longest first, so that the suite does not end on one long file while the other workers idle
+(xdist's default order, by the number of tests in a file, sent the long one-test flights last).
+:data:`MODULE_SECONDS` are measured durations used only for that order: a wrong or missing figure
+costs balance, never a result (a file not listed counts 0.5 s a test)."""
 
 from __future__ import annotations
 
@@ -132,12 +132,16 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     rt = longest_first(realtime)
     bg = longest_first(set(first) & BACKGROUND_MODULES - realtime)
     rest = longest_first(set(first) - realtime - set(bg))
-    # realtime and background files in turn (xdist gives the first two files to the two workers,
-    # then one more each): one worker flies the realtime files one after the other while the other
-    # computes background files beside them
-    mixed = [k for pair in zip(rt, bg, strict=False) for k in pair]
-    n = min(len(rt), len(bg))
-    order = {key: i for i, key in enumerate(mixed + rt[n:] + bg[n:] + rest)}
+    # xdist gives the first file to each worker, then one more to each, in this order: the
+    # realtime files at the places of the first worker (0, workers, ...), background files at the
+    # others, so that one worker flies the realtime files one after the other while the others
+    # compute background files beside them
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    head: list[str] = []
+    while rt and workers > 1:
+        head.append(rt.pop(0))
+        head += [bg.pop(0) for _ in range(min(workers - 1, len(bg)))]
+    order = {key: i for i, key in enumerate(head + rt + bg + rest)}
     items.sort(key=lambda item: order[_module_key(item)])  # stable: a file's own order is kept
 
 
