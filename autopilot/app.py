@@ -26,6 +26,7 @@ import dataclasses
 import json
 import logging
 import resource
+import select
 import signal
 import sys
 import time
@@ -51,7 +52,7 @@ from autopilot.mission import MissionItem, load_mission, save_mission
 from autopilot.params import ParamStore
 from autopilot.plan_cache import DiskPlanCache, default_dir
 from autopilot.signing import DEFAULT_KEY_FILE, SigningKeyError, SigningState
-from autopilot.sim_link import SimLink, merge_frames
+from autopilot.sim_link import SimLink
 from autopilot.ulog import Sink
 from autopilot.ulog_logger import FlightLogger, LogInfo
 from autopilot.warmup import warm_up
@@ -421,12 +422,25 @@ class AutopilotProcess:
 
     def run(self) -> None:
         self._prepare()
-        core = self.core
         sim = self.sim
         link_fds = [link.filenos() for link in self.links]
-        others = [fd for fds in link_fds for fd in fds]
         sim_fd = sim.fileno()
-        no_fds: list[int] = []
+        # two epoll sets registered once (cheaper per wake than select()'s lists): the simulator
+        # alone, and the simulator with the links' sockets
+        wait_sim = select.epoll()
+        wait_all = select.epoll()
+        wait_sim.register(sim_fd, select.EPOLLIN)
+        for fd in (sim_fd, *[fd for fds in link_fds for fd in fds]):
+            wait_all.register(fd, select.EPOLLIN)
+        try:
+            self._loop(wait_sim, wait_all, sim_fd, link_fds)
+        finally:
+            wait_sim.close()
+            wait_all.close()
+
+    def _loop(self, wait_sim: select.epoll, wait_all: select.epoll, sim_fd: int, link_fds: list[list[int]]) -> None:
+        core = self.core
+        sim = self.sim
         last_hello = 0.0
         last_poll = 0.0
         last_link_poll = 0.0
@@ -452,15 +466,25 @@ class AutopilotProcess:
                 sim.hello()
                 last_hello = wall
             links_due = wall - last_link_poll >= LINK_MIN_POLL_S
-            readable = sim.wait_readable(0.05 if links_due else LINK_MIN_POLL_S, others if links_due else no_fds)
+            try:
+                events = wait_all.poll(0.05) if links_due else wait_sim.poll(LINK_MIN_POLL_S)
+            except OSError:
+                events = []
+            sim_ready = links_ready = False
+            for fd, _ in events:
+                if fd == sim_fd:
+                    sim_ready = True
+                else:
+                    links_ready = True
             mark(P_WAIT)
             wall = time.monotonic()
-            # a link is read when select() says it has data; every LINK_HOUSEKEEPING_S of wall
+            # a link is read when epoll says it has data; every LINK_HOUSEKEEPING_S of wall
             # time all are polled anyway (expiry of clients / pending commands, parameter pump)
             housekeeping = wall - last_poll >= LINK_HOUSEKEEPING_S
             if housekeeping:
                 last_poll = wall
-            if housekeeping or len(readable) > (sim_fd in readable):  # a link's socket has data
+            if housekeeping or links_ready:  # a link's socket has data
+                readable = {fd for fd, _ in events}
                 for link, fds in zip(self.links, link_fds, strict=True):
                     if housekeeping or any(fd in readable for fd in fds):
                         link.poll(wall)
@@ -470,7 +494,7 @@ class AutopilotProcess:
             # its clock), so that the simulator applies them before it steps the next frame
             self._forward_sim_requests()
             mark(P_FWD)
-            if sim_fd not in readable:
+            if not sim_ready:
                 if frames and wall - last_frame_wall > SENSOR_TIMEOUT_S and wall >= next_timeout_report:
                     self._sensor_timeout(True, wall - last_frame_wall)  # then every second while it lasts
                     next_timeout_report = wall + 1.0
@@ -478,8 +502,10 @@ class AutopilotProcess:
                     sim.hello()  # keep the simulator aware of us (e.g. it restarted)
                     last_hello = wall
                 continue
-            frame = sim.read()
-            self._complete_sim_acks(sim.take_acks())
+            frame = sim.read_latest()  # frames queued up: the newest, the older ones merged in
+            acks = sim.take_acks()
+            if acks:
+                self._complete_sim_acks(acks)
             mark(P_READ)
             if sim.held:  # a held clock (the simulator's test control) is not a sensor timeout
                 last_frame_wall = wall
@@ -487,11 +513,6 @@ class AutopilotProcess:
                 continue
             self.budget.begin()
             self.cpu_budget.begin()
-            while (newer := sim.read()) is not None:  # frames queued up: fly the newest only
-                if newer.imu.time_us > frame.imu.time_us:
-                    sim.stats.skipped_frames += 1
-                frame = merge_frames(frame, newer)
-            self._complete_sim_acks(sim.take_acks())
             if last_act is not None and frame.imu.time_us <= last_act.time_us:
                 # the simulator sent a frame again (our answer was late, e.g. a long planning step):
                 # answer it with what we already sent instead of stepping the controllers twice

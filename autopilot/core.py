@@ -1250,8 +1250,12 @@ class Autopilot:
         return RotorStatus(self.controls, self.speed_cmd, self.effectiveness, self.failed, speeds, e.current_a[:n])
 
     def snapshot(self) -> VehicleSnapshot:
+        """Everything telemetry needs, now (the streams read it once per frame when something
+        is due). The same record as ``VehicleSnapshot(...)`` with these fields, made without the
+        frozen ``__init__``'s 31 ``object.__setattr__`` calls."""
         st = self.state
-        h = self.home or (0.0, 0.0, 0.0)
+        home = self.home
+        h = home or (0.0, 0.0, 0.0)
         if st is None:
             q: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
             pos = vel = om = (0.0, 0.0, 0.0)
@@ -1261,39 +1265,41 @@ class Autopilot:
         present, enabled, health = self.sensor_bits()
         c = self.commander
         ms_ = c.nav.status()
-        return VehicleSnapshot(
-            time_us=self.time_us,
-            armed=c.armed,
-            mode=c.mode,
-            landed_state=c.landed_state,
-            system_status=self.system_status(),
-            quat_wxyz=q,
-            euler_rad=euler_of(q),
-            omega_frd_rad_s=om,
-            pos_ned_m=pos,
-            vel_ned_m_s=vel,
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_msl_m=alt,
-            home_lat_deg=h[0],
-            home_lon_deg=h[1],
-            home_alt_msl_m=h[2],
-            home_valid=self.home is not None,
-            rotors=self._rotor_status(),
-            battery=self.battery,
-            gps=self.gps_raw,
-            sensors_present=present,
-            sensors_enabled=enabled,
-            sensors_health=health,
-            controller=self.controller,
-            thrust_sp_n=self.wrench.thrust_n,
-            torque_sp_n_m=self.wrench.torque_n_m,
-            extra=dict(self.extra),
-            estimator=self.estimator_report(),
-            mission_seq=ms_.seq,
-            mission_total=ms_.total,
-            mission_state=int(ms_.state),
-        )
+        wrench = self.wrench
+        snap = object.__new__(VehicleSnapshot)
+        d = snap.__dict__  # every field of VehicleSnapshot, in its order
+        d["time_us"] = self.time_us
+        d["armed"] = c.armed
+        d["mode"] = c.mode
+        d["landed_state"] = c.landed_state
+        d["system_status"] = self.system_status()
+        d["quat_wxyz"] = q
+        d["euler_rad"] = euler_of(q)
+        d["omega_frd_rad_s"] = om
+        d["pos_ned_m"] = pos
+        d["vel_ned_m_s"] = vel
+        d["lat_deg"] = lat
+        d["lon_deg"] = lon
+        d["alt_msl_m"] = alt
+        d["home_lat_deg"] = h[0]
+        d["home_lon_deg"] = h[1]
+        d["home_alt_msl_m"] = h[2]
+        d["home_valid"] = home is not None
+        d["rotors"] = self._rotor_status()
+        d["battery"] = self.battery
+        d["gps"] = self.gps_raw
+        d["sensors_present"] = present
+        d["sensors_enabled"] = enabled
+        d["sensors_health"] = health
+        d["controller"] = self.controller
+        d["thrust_sp_n"] = wrench.thrust_n
+        d["torque_sp_n_m"] = wrench.torque_n_m
+        d["extra"] = dict(self.extra)
+        d["estimator"] = self.estimator_report()
+        d["mission_seq"] = ms_.seq
+        d["mission_total"] = ms_.total
+        d["mission_state"] = int(ms_.state)
+        return snap
 
     def drain_mission_events(self) -> tuple[list[int], bool]:
         """The mission items reached since the last call (MISSION_ITEM_REACHED each) and

@@ -78,25 +78,37 @@ class SimFrame:
 
 @dataclass
 class _Pending:
-    gps: GpsFix | None = None
-    truth: GroundTruth | None = None
+    """What arrived since the previous HIL_SENSOR, as raw values (records are built only for
+    the frame that is flown: :meth:`SimLink.read_latest` merges queued frames first)."""
+
+    gps: Sequence[Any] | None = None  # HIL_GPS values
+    truth: Sequence[Any] | None = None  # HIL_STATE_QUATERNION values
     battery: BatteryState | None = None
     esc: list[Sequence[Any]] = field(default_factory=list)  # ESC_STATUS values
 
 
+# one frame as raw values: (HIL_SENSOR values, HIL_GPS values, HIL_STATE_QUATERNION values,
+# battery, the ESC_STATUS values); the records of SimFrame are built from it once
+_RawFrame = tuple[Sequence[Any], "Sequence[Any] | None", "Sequence[Any] | None", "BatteryState | None", list[Any]]
+MAX_DATAGRAMS_PER_READ = 1024  # read_latest() reads at most this many datagrams per call
+
+
 def imu_from_values(v: Sequence[Any]) -> ImuFrame:
-    """The IMU frame in HIL_SENSOR values (flat, fieldnames order: :mod:`ftc_common.hil_codec`)."""
+    """The IMU frame in HIL_SENSOR values (flat, fieldnames order: :mod:`ftc_common.hil_codec`);
+    the same record as ``ImuFrame(...)``, made without the frozen ``__init__``'s eight
+    ``object.__setattr__`` calls (one per frame)."""
     a, g, m = _S_XACC, _S_XGYRO, _S_XMAG
-    return ImuFrame(
-        int(v[_S_TIME]),
-        (v[a], v[a + 1], v[a + 2]),
-        (v[g], v[g + 1], v[g + 2]),
-        (v[m], v[m + 1], v[m + 2]),
-        v[_S_PRES],
-        v[_S_ALT],
-        v[_S_TEMP],
-        int(v[_S_FIELDS]),
-    )
+    r = object.__new__(ImuFrame)
+    d = r.__dict__
+    d["time_us"] = int(v[_S_TIME])
+    d["accel_frd_m_s2"] = (v[a], v[a + 1], v[a + 2])
+    d["gyro_frd_rad_s"] = (v[g], v[g + 1], v[g + 2])
+    d["mag_frd_gauss"] = (v[m], v[m + 1], v[m + 2])
+    d["abs_pressure_hpa"] = v[_S_PRES]
+    d["pressure_alt_m"] = v[_S_ALT]
+    d["temperature_degc"] = v[_S_TEMP]
+    d["fields_updated"] = int(v[_S_FIELDS])
+    return r
 
 
 def imu_from_msg(m: mavlink2.MAVLink_hil_sensor_message) -> ImuFrame:
@@ -207,6 +219,7 @@ class SimLink:
         self._act_values: list[Any] = [0] * _A_LEN  # HIL_ACTUATOR_CONTROLS values, refilled
         self._act_n = 16  # controls written by the last send (those after them are 0)
         self._act_values[_A["flags"]] = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+        self._latest: _RawFrame | None = None  # the newest frame completed in this read
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -253,62 +266,124 @@ class SimLink:
         return r
 
     def read(self) -> SimFrame | None:
-        """Read what is pending; return a frame as soon as a HIL_SENSOR completes one."""
-        while True:
+        """Read until a datagram completes a frame (a HIL_SENSOR); that frame, None when the
+        socket ran empty first (see :meth:`read_latest`)."""
+        return self._read(True)
+
+    def read_latest(self) -> SimFrame | None:
+        """Read everything queued (at most :data:`MAX_DATAGRAMS_PER_READ` datagrams) and return
+        the newest frame, with what the older queued frames brought and it lacks (the rule of
+        :func:`merge_frames`; each older frame counted in ``skipped_frames``, a frame sent again
+        at the same time is not); None when no frame completed. The frames are merged as raw
+        values and the records built once, for the frame returned: after a long stall (a
+        free-running simulator queues a frame every 4 ms) the drain costs little more than
+        reading the datagrams."""
+        return self._read(False)
+
+    def _read(self, first: bool) -> SimFrame | None:
+        recv = self.sock.recv
+        self._latest = None
+        for _ in range(MAX_DATAGRAMS_PER_READ):
             try:
-                data = self.sock.recv(4096)
-            except BlockingIOError:
-                return None
-            except OSError:
-                return None
+                data = recv(4096)
+            except OSError:  # BlockingIOError: nothing queued (or e.g. an ICMP error reported)
+                break
             self.stats.rx_packets += 1
+            self._take(data)
+            if first and self._latest is not None:
+                break
+        raw = self._latest
+        if raw is None:
+            return None
+        self._latest = None
+        return self._frame(raw)
+
+    def _frame(self, raw: _RawFrame) -> SimFrame:
+        """The records of one raw frame (fast construction, as :func:`imu_from_values`)."""
+        imu_v, gps_v, truth_v, battery, esc_v = raw
+        f = object.__new__(SimFrame)
+        d = f.__dict__
+        d["imu"] = imu_from_values(imu_v)
+        d["gps"] = None if gps_v is None else gps_from_values(gps_v)
+        d["truth"] = None if truth_v is None else _LazyTruth(truth_v, self.home)
+        d["battery"] = battery
+        d["esc"] = esc_from_values(esc_v) if esc_v else None
+        return f
+
+    def _complete(self, raw: _RawFrame) -> None:
+        """A HIL_SENSOR closed a frame: it becomes the newest, the older one merged into it."""
+        old = self._latest
+        if old is not None:
+            if raw[0][_S_TIME] > old[0][_S_TIME]:
+                self.stats.skipped_frames += 1
+            raw = (
+                raw[0],
+                raw[1] if raw[1] is not None else old[1],
+                raw[2] if raw[2] is not None else old[2],
+                raw[3] if raw[3] is not None else old[3],
+                raw[4] if raw[4] else old[4],
+            )
+        self._latest = raw
+
+    def _take(self, data: bytes) -> None:
+        """Handle one datagram: its messages update the pending frame; a HIL_SENSOR closes it."""
+        mav = self.mav
+        u = None if mav.buf_len() else self.codec.unpack(data)
+        msgs: Sequence[Any]
+        if u is not None:  # exactly one good hot packet (the usual lockstep frame: HIL_SENSOR)
+            mav.total_bytes_received += len(data)  # (the counters decode_datagram keeps)
+            mav.total_packets_received += 1
+            msgs = (u,)
+        else:
             try:
-                msgs = decode_datagram(self.mav, data, self.codec)
-            except Exception:
+                msgs = decode_datagram(mav, data, self.codec)
+            except Exception:  # (robust parsing should not raise; never let a datagram stop us)
+                msgs = ()
+            # one datagram = whole packets (as the simulator's server reads ours): a partial
+            # remainder is dropped, so that it cannot swallow the next datagram's frame
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            if not msgs:  # garbage, a partial packet: counted
+                if data:
+                    self.stats.rx_bad += 1
+                return
+        p = self._pending
+        for m in msgs:
+            mid = m.get_msgId()
+            if mid < 0:
                 self.stats.rx_bad += 1
                 continue
-            frame = None
-            for m in msgs:
-                mid = m.get_msgId()
-                if mid < 0:
-                    self.stats.rx_bad += 1
-                    continue
-                p = self._pending
-                if mid in self.codec.layouts:
-                    # a hot message: its values (fast codec; pymavlink's object on a signing link)
-                    v = m.values if type(m) is Unpacked else message_values(m)
-                    if mid == MSG_HIL_SENSOR:
-                        self.held = False
-                        esc = None
-                        if p.esc:
-                            esc = esc_from_values(p.esc)
-                            p.esc = []
-                        frame = SimFrame(imu_from_values(v), p.gps, p.truth, p.battery, esc)
-                        p.gps = p.truth = p.battery = None  # the next frame's pending data
-                        self.stats.frames += 1
-                    elif mid == MSG_HIL_GPS:
-                        p.gps = gps_from_values(v)
-                    elif mid == MSG_HIL_STATE_QUATERNION:
-                        p.truth = _LazyTruth(v, self.home)
-                    elif mid == MSG_ID_ESC_STATUS:
-                        p.esc.append(v)
-                    else:
-                        self.stats.rx_unexpected += 1
-                    continue
-                assert not isinstance(m, Unpacked)
-                if mid == MSG_BATTERY_STATUS:
-                    volts = m.voltages[0] * 1e-3 if m.voltages[0] not in (65535, -1) else float("nan")
-                    rem = m.battery_remaining / 100.0 if m.battery_remaining >= 0 else -1.0
-                    p.battery = BatteryState(volts, m.current_battery * 0.01, rem, float(m.current_consumed))
-                elif mid == MSG_COMMAND_ACK:
-                    self._acks.append((int(m.command), int(m.result)))
-                elif mid == MSG_HEARTBEAT:
-                    # the simulator's clock is held on purpose (its test control): not a stall
-                    self.held = int(m.system_status) == MAV_STATE_STANDBY
+            if mid in self.codec.layouts:
+                # a hot message: its values (fast codec; pymavlink's object on a signing link)
+                v = m.values if type(m) is Unpacked else message_values(m)
+                if mid == MSG_HIL_SENSOR:
+                    self.held = False
+                    esc, p.esc = p.esc, []
+                    self._complete((v, p.gps, p.truth, p.battery, esc))
+                    p.gps = p.truth = p.battery = None  # the next frame's pending data
+                    self.stats.frames += 1
+                elif mid == MSG_HIL_GPS:
+                    p.gps = v
+                elif mid == MSG_HIL_STATE_QUATERNION:
+                    p.truth = v
+                elif mid == MSG_ID_ESC_STATUS:
+                    p.esc.append(v)
                 else:
                     self.stats.rx_unexpected += 1
-            if frame is not None:
-                return frame
+                continue
+            assert not isinstance(m, Unpacked)
+            if mid == MSG_BATTERY_STATUS:
+                volts = m.voltages[0] * 1e-3 if m.voltages[0] not in (65535, -1) else float("nan")
+                rem = m.battery_remaining / 100.0 if m.battery_remaining >= 0 else -1.0
+                p.battery = BatteryState(volts, m.current_battery * 0.01, rem, float(m.current_consumed))
+            elif mid == MSG_COMMAND_ACK:
+                self._acks.append((int(m.command), int(m.result)))
+            elif mid == MSG_HEARTBEAT:
+                # the simulator's clock is held on purpose (its test control): not a stall
+                self.held = int(m.system_status) == MAV_STATE_STANDBY
+            else:
+                self.stats.rx_unexpected += 1
 
     def take_acks(self) -> Sequence[tuple[int, int]]:
         """The simulator's COMMAND_ACKs read so far (command, result), oldest first; clears them.

@@ -220,6 +220,13 @@ class SimServer:
             self.ctl_sock.setblocking(False)
             self.control_port = self.ctl_sock.getsockname()[1]
         self._socks = [self.sock] if self.ctl_sock is None else [self.sock, self.ctl_sock]  # what poll() waits on
+        # poll() waits with one epoll set registered once (cheaper per wake than select()'s lists)
+        self._sock_fd = self.sock.fileno()
+        self._poller: select.epoll | None = None
+        if hasattr(select, "epoll"):
+            self._poller = select.epoll()
+            for sk in self._socks:
+                self._poller.register(sk.fileno(), select.EPOLLIN)
 
     # ---- control --------------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -231,6 +238,8 @@ class SimServer:
         return self._stop_reason
 
     def close(self) -> None:
+        if self._poller is not None:
+            self._poller.close()
         self.sock.close()
         if self.ctl_sock is not None:
             self.ctl_sock.close()
@@ -505,23 +514,32 @@ class SimServer:
             bool(v[_ACT_MODE] & MAV_MODE_FLAG_SAFETY_ARMED),
         )
 
-    def poll(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for datagrams and handle all that are queued."""
+    def poll(self, timeout_s: float, answer: bool = False) -> None:
+        """Wait up to ``timeout_s`` for datagrams and handle those queued (at most 256). With
+        ``answer`` (the lockstep wait for the frame's command) it stops at the datagram that
+        brought the awaited HIL_ACTUATOR_CONTROLS: the usual frame then takes one ``recvfrom``,
+        not a second one that finds the socket empty; what came after it is read by the next
+        poll, before the next frame's answer."""
         try:
-            r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
-        except (InterruptedError, ValueError):
+            if self._poller is not None:
+                ev = self._poller.poll(max(0.0, timeout_s))
+                if not ev:
+                    return
+                control = len(ev) > 1 or ev[0][0] != self._sock_fd  # (only two sockets registered)
+            else:
+                r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
+                if not r:
+                    return
+                control = self.ctl_sock in r
+        except (InterruptedError, ValueError, OSError):
             return
-        if not r:
-            return
-        if self.ctl_sock is not None and self.ctl_sock in r:
+        if control and self.ctl_sock is not None:
             for _ in range(64):
                 try:
                     data, addr = self.ctl_sock.recvfrom(4096)
                 except OSError:
                     break
                 self._on_control(data, addr)
-            if self.sock not in r:
-                return
         recv = self.sock.recvfrom
         for _ in range(256):
             try:
@@ -531,6 +549,8 @@ class SimServer:
             except OSError:
                 return  # e.g. ICMP port unreachable from a previous send (Linux reports it here)
             self._receive(data, addr)
+            if answer and self._cmd is not None:
+                return
 
     def _receive(self, data: bytes, addr: tuple[str, int]) -> None:
         """Handle one datagram. The usual one, a single unsigned hot packet (the frame's
@@ -598,7 +618,7 @@ class SimServer:
                     self.send_frame(frame, False)
                     last_send = time.monotonic()
                     continue
-                self.poll(min(remaining, 0.2))
+                self.poll(min(remaining, 0.2), answer=True)
             if self._cmd is None:
                 break
             self.sim.advance(self._cmd)
