@@ -25,6 +25,7 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import resource
 import select
 import signal
@@ -77,6 +78,10 @@ LINK_HOUSEKEEPING_S = 0.02  # wall seconds between polls of links that select() 
 # wall seconds between two reads of the GCS/API links: a flood cannot keep the loop spinning on
 # their sockets (it waits on the simulator alone in between); a poll reads up to 256 datagrams
 LINK_MIN_POLL_S = 0.002
+# the GCS and API links' telemetry of several frames shares a datagram until its oldest packet is
+# this many wall seconds old (GcsLink flush_s; PX4's MAVLink thread sends once per loop of
+# 1.5-10 ms): at --speed 0 the clients are woken about every 5 ms instead of every few frames
+TELEMETRY_FLUSH_S = 0.005
 SENSOR_TIMEOUT_S = 0.4  # wall s without a simulator frame (lockstep: its clock stops too) -> report it
 
 
@@ -256,6 +261,7 @@ class AutopilotProcess:
             signing=self.signing,
             link_id=0,
             mission=self.core.commander.nav,
+            flush_s=TELEMETRY_FLUSH_S,
         )
         self.api = GcsLink(
             self.params,
@@ -267,6 +273,7 @@ class AutopilotProcess:
             signing=self.signing,
             link_id=1,
             mission=self.core.commander.nav,
+            flush_s=TELEMETRY_FLUSH_S,
         )
         self.links = (self.gcs, self.api)
         self.log_dir = Path(args.log_dir) if args.log_dir else None
@@ -408,6 +415,7 @@ class AutopilotProcess:
             for link in self.links:
                 link.poll(wall)
                 link.service(_LazySnapshot(self.core), t_us)
+                link.flush()
             if not self.running:
                 return
         # the prepared controllers and plans live as long as the process: frozen, out of the
@@ -449,6 +457,8 @@ class AutopilotProcess:
         frames = 0
         last_act: ActuatorCommand | None = None
         last_ulog_flush = 0.0
+        flush_at = math.inf  # when telemetry waiting in the links is due to go out (wall s)
+        gcs, api = self.links
         mark = self.profiler.mark  # a no-op unless --profile-frames
         self.profiler.start()
         P_GC, P_FLUSH, P_WAIT, P_POLL, P_FWD, P_READ, P_CORE = range(7)  # PROFILE_STAGES
@@ -466,8 +476,11 @@ class AutopilotProcess:
                 sim.hello()
                 last_hello = wall
             links_due = wall - last_link_poll >= LINK_MIN_POLL_S
+            timeout = 0.05 if links_due else LINK_MIN_POLL_S
+            if flush_at - wall < timeout:
+                timeout = max(0.0, flush_at - wall)
             try:
-                events = wait_all.poll(0.05) if links_due else wait_sim.poll(LINK_MIN_POLL_S)
+                events = (wait_all if links_due else wait_sim).poll(timeout)
             except OSError:
                 events = []
             sim_ready = links_ready = False
@@ -478,6 +491,8 @@ class AutopilotProcess:
                     links_ready = True
             mark(P_WAIT)
             wall = time.monotonic()
+            if wall >= flush_at:  # no frame came to send it with (e.g. a held clock)
+                flush_at = min(gcs.flush(wall), api.flush(wall))
             # a link is read when epoll says it has data; every LINK_HOUSEKEEPING_S of wall
             # time all are polled anyway (expiry of clients / pending commands, parameter pump)
             housekeeping = wall - last_poll >= LINK_HOUSEKEEPING_S
@@ -548,6 +563,7 @@ class AutopilotProcess:
             shared: dict[int, list[MAVLink_message]] = {}  # the snapshot's messages, built once for both links
             for link in self.links:
                 link.service(snapshot, frame.imu.time_us, shared)
+            flush_at = min(gcs.flush_deadline(), api.flush_deadline())
             mark(P_STREAMS)
             self.profiler.frame(frame.imu.time_us, phase)
 

@@ -144,6 +144,11 @@ MAX_PENDING_COMMANDS = 64  # commands awaiting the simulator's answer (further o
 # the telemetry due at one frame goes to each peer in datagrams of whole MAVLink packets up to
 # this size (as ArduPilot's UDP links do; a MAVLink 2 packet is at most 280 bytes)
 MAX_DATAGRAM_BYTES = 1200
+# ``flush_s`` > 0 (the autopilot process: TELEMETRY_FLUSH_S): the telemetry of several frames
+# shares a datagram until its oldest packet is that many wall seconds old (or the datagram is
+# full, or another message goes to the peer), as PX4's MAVLink thread sends what its streams
+# produced once per loop of a few ms of wall time: a faster-than-real-time simulation wakes its
+# clients less often for the same messages at the same simulated rates.
 _STREAM_ORDER = {msg_id: i for i, msg_id in enumerate(streams.STREAMS)}
 
 
@@ -217,16 +222,19 @@ class _Peer:
     # the streams' next due times as a heap of (due us, msg id) (-1: at the next service), built
     # from intervals_us / next_due_us when None (a new peer, an interval set, a restart)
     schedule: list[tuple[int, int]] | None = None
+    out: _Batch = field(default_factory=lambda: _Batch())  # telemetry not sent yet (``flush_s``)
 
 
 class _Batch:
-    """Packets to go to one peer in one datagram (:meth:`GcsLink._flush`) and their total size."""
+    """Packets to go to one peer in one datagram (:meth:`GcsLink._flush`), their total size and
+    the wall time [s] the first of them was added."""
 
-    __slots__ = ("parts", "size")
+    __slots__ = ("parts", "size", "since")
 
     def __init__(self) -> None:
         self.parts: list[bytes] = []
         self.size = 0
+        self.since = 0.0
 
 
 @dataclass
@@ -326,8 +334,11 @@ class GcsLink:
         signing: SigningState | None = None,
         link_id: int = 0,
         mission: MissionStore | None = None,
+        flush_s: float = 0.0,
     ) -> None:
         self.params = params
+        self.flush_s = float(flush_s)  # see MAX_DATAGRAM_BYTES; 0: each service's telemetry at once
+        self._clock = time.monotonic  # the batches' age (wall s)
         self.handler = handler
         self.name = name
         self.speed_factor = speed_factor
@@ -461,6 +472,7 @@ class GcsLink:
         return self._remote_dgrams
 
     def close(self) -> None:
+        self.flush()
         self.params.remove_listener(self._on_param_changed)
         self._sock.close()
         if self._remote_sock is not None:
@@ -599,7 +611,7 @@ class GcsLink:
                 next_any = min(next_any, heap[0][0])
             if not due_ids:
                 continue
-            out = _Batch()
+            out = peer.out if self.flush_s > 0 else _Batch()
             for msg_id in due_ids:
                 first = msg_id not in built
                 if first:
@@ -612,7 +624,8 @@ class GcsLink:
                         built[msg_id] = self._build(msg_id, snap)
                 for m in built[msg_id]:
                     self._send(m, peer, tap=first, batch=out)
-            self._flush(peer, out)
+            if out.parts and (self.flush_s <= 0 or self._clock() - out.since >= self.flush_s):
+                self._flush(peer, out)
         self._next_any_us = next_any
         self._pump_params()
 
@@ -1246,14 +1259,49 @@ class GcsLink:
         if batch is not None:
             if batch.size + len(buf) > MAX_DATAGRAM_BYTES and batch.parts:
                 self._flush(peer, batch)
+            if not batch.parts:
+                batch.since = self._clock()
             batch.parts.append(buf)
             batch.size += len(buf)
             return
+        pending = peer.out
+        if pending.parts:  # telemetry waiting for this peer goes first, in the same datagram
+            if pending.size + len(buf) > MAX_DATAGRAM_BYTES:
+                self._flush(peer, pending)
+            else:
+                pending.parts.append(buf)
+                pending.size += len(buf)
+                self._flush(peer, pending)
+                return
         try:
             self._sock.sendto(buf, peer.addr)
             self._counts["tx"] += 1
         except OSError:
             self._counts["tx_errors"] += 1
+
+    def flush_deadline(self) -> float:
+        """The wall time [s, the link's monotonic clock] at which the oldest telemetry waiting
+        for a peer is due to go out (``flush_s``); infinity when nothing waits."""
+        due = math.inf
+        for peer in self._peers.values():
+            out = peer.out
+            if out.parts and out.since + self.flush_s < due:
+                due = out.since + self.flush_s
+        return due
+
+    def flush(self, wall_s: float | None = None) -> float:
+        """Send the telemetry waiting for each peer: all of it, or with ``wall_s`` (now, the
+        link's monotonic clock) what is due by then; returns :meth:`flush_deadline` after it."""
+        due = math.inf
+        for peer in list(self._peers.values()):
+            out = peer.out
+            if not out.parts:
+                continue
+            if wall_s is None or wall_s - out.since >= self.flush_s:
+                self._flush(peer, out)
+            elif out.since + self.flush_s < due:
+                due = out.since + self.flush_s
+        return due
 
     def _flush(self, peer: _Peer, batch: _Batch) -> None:
         """Send the packets in ``batch`` to ``peer`` as one datagram (whole MAVLink packets, in
