@@ -7,7 +7,7 @@ import socket
 import time
 
 from autopilot.sim_link import SimFrame, SimLink, merge_frames
-from ftc_common.messages import ActuatorCommand
+from ftc_common.messages import ActuatorCommand, ImuFrame
 from ftc_common.vehicle import load_vehicle
 from sim.config import SimConfig
 from sim.server import SimServer
@@ -90,14 +90,14 @@ def test_read_latest_counts_garbage_and_keeps_the_frame() -> None:
     try:
         _feed(link, [data[0], b"\xfd\x05garbage", data[1][:-3], data[2]])
         got = link.read_latest()
-        assert got is not None and got.imu == SimLink_imu(data[2])
+        assert got is not None and got.imu == _imu_alone(data[2])
         assert link.stats.rx_bad >= 1
         assert link.stats.frames == 2 and link.stats.skipped_frames == 1
     finally:
         link.close()
 
 
-def SimLink_imu(datagram: bytes):  # noqa: N802, ANN201 (a helper named after what it reads)
+def _imu_alone(datagram: bytes) -> ImuFrame:
     """The IMU record of one datagram, read alone by a fresh link."""
     link = SimLink("127.0.0.1", 9)
     try:

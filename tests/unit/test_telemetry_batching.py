@@ -59,7 +59,7 @@ def _run(tmp_path: Path, flush_s: float, frames: int = 500) -> tuple[list[tuple[
         rig.link.flush()
         datagrams += _drain(c.sock)
         rx = M.MAVLink(None)
-        msgs: list[M.MAVLink_message] = []
+        msgs: list[mavlink2.MAVLink_message] = []
         for d in datagrams:
             got = rx.parse_buffer(d) or []
             assert rx.buf_len() == 0 and got and all(m.get_type() != "BAD_DATA" for m in got)
