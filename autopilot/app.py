@@ -82,6 +82,7 @@ LINK_MIN_POLL_S = 0.002
 # this many wall seconds old (GcsLink flush_s; PX4's MAVLink thread sends once per loop of
 # 1.5-10 ms): at --speed 0 the clients are woken about every 5 ms instead of every few frames
 TELEMETRY_FLUSH_S = 0.005
+TLOG_FLUSH_S = 0.2  # --tlog: the recorded packets reach the file at least this often (wall s)
 SENSOR_TIMEOUT_S = 0.4  # wall s without a simulator frame (lockstep: its clock stops too) -> report it
 
 
@@ -249,7 +250,7 @@ class AutopilotProcess:
         self.sim = SimLink(args.sim_host, args.sim_port)
         self.tlog = None
         if args.tlog is not None:
-            self.tlog = TlogWriter(args.tlog)
+            self.tlog = TlogWriter(args.tlog, flush_s=TLOG_FLUSH_S)
         self.gcs = GcsLink(
             self.params,
             self.core,

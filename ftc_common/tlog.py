@@ -9,7 +9,8 @@ no record length: the packet's own header gives its length. pymavlink reads thes
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -129,13 +130,27 @@ def read_tlog(path: str | Path) -> TlogReader:
 
 
 class TlogWriter:
-    """Append records to a tlog, flushing after every record so a killed recorder leaves a
-    readable file (at most the last record cut)."""
+    """Append records to a tlog. By default it flushes after every record, so a killed recorder
+    leaves a readable file (at most the last record cut). With ``flush_s`` > 0 the records are
+    buffered and reach the file when one is written at least ``flush_s`` seconds of ``clock``
+    (monotonic, default ``time.monotonic``) after the previous flush, and at :meth:`close`: a
+    killed writer then loses at most what came in the last ``flush_s`` and the file still reads
+    to its last whole record (the autopilot records its GCS link so: one ``write`` system call
+    every ``flush_s`` instead of one per packet)."""
 
-    def __init__(self, path: str | Path, append: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        append: bool = False,
+        flush_s: float = 0.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.path = Path(path)
         self._file: BinaryIO = open(self.path, "ab" if append else "wb")  # noqa: SIM115
         self.records_written = 0
+        self.flush_s = float(flush_s)
+        self._clock = clock
+        self._flushed = clock()
 
     def write(self, packet: bytes | bytearray, t_unix_us: int) -> None:
         """Write one record: ``packet`` is one complete raw MAVLink packet, ``t_unix_us`` the
@@ -143,8 +158,19 @@ class TlogWriter:
         if t_unix_us < 0:
             raise ValueError("tlog timestamps are unsigned Unix microseconds")
         self._file.write(_TS.pack(int(t_unix_us)) + bytes(packet))
-        self._file.flush()
         self.records_written += 1
+        if self.flush_s <= 0:
+            self._file.flush()
+            return
+        now = self._clock()
+        if now - self._flushed >= self.flush_s:
+            self._file.flush()
+            self._flushed = now
+
+    def flush(self) -> None:
+        """Write what is buffered to the file now."""
+        self._file.flush()
+        self._flushed = self._clock()
 
     def close(self) -> None:
         self._file.close()

@@ -75,7 +75,7 @@ def test_tlog_of_an_autopilot_killed_with_sigkill_reads_to_the_end(tmp_path: Pat
         t_kill_us = time.time() * 1e6
         ap.wait(timeout=10)
     reader = read_tlog(tlog)
-    records = list(reader)  # a record cut by the kill (the writer flushes each one) is reported, not read
+    records = list(reader)  # a record cut by the kill (the writer flushes every 0.2 s) is reported, not read
     assert records
     print(f"{len(records)} records, last cut: {reader.truncation}")
     assert t_kill_us - records[-1].t_us < 1e6  # the last second is there

@@ -145,3 +145,20 @@ def test_writer_flushes_every_record(tmp_path: Path) -> None:
     # not closed yet: another reader already sees both records
     assert [r.raw for r in read_tlog(path)] == packets[:2]
     w.close()
+
+
+def test_writer_with_flush_s_buffers_and_flushes_on_time(tmp_path: Path) -> None:
+    packets = _packets()
+    path = tmp_path / "buffered.tlog"
+    now = [10.0]
+    w = TlogWriter(path, flush_s=0.25, clock=lambda: now[0])
+    w.write(packets[0], T0_US)
+    now[0] += 0.125
+    w.write(packets[1], T0_US + 1)
+    assert list(read_tlog(path)) == []  # buffered
+    now[0] += 0.125
+    w.write(packets[2], T0_US + 2)  # 0.25 s since the last flush: all three reach the file
+    assert [r.raw for r in read_tlog(path)] == packets[:3]
+    w.write(packets[0], T0_US + 3)
+    w.close()
+    assert [r.raw for r in read_tlog(path)] == [*packets[:3], packets[0]]
