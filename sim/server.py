@@ -220,13 +220,6 @@ class SimServer:
             self.ctl_sock.setblocking(False)
             self.control_port = self.ctl_sock.getsockname()[1]
         self._socks = [self.sock] if self.ctl_sock is None else [self.sock, self.ctl_sock]  # what poll() waits on
-        # poll() waits with one epoll set registered once (cheaper per wake than select()'s lists)
-        self._sock_fd = self.sock.fileno()
-        self._poller: select.epoll | None = None
-        if hasattr(select, "epoll"):
-            self._poller = select.epoll()
-            for sk in self._socks:
-                self._poller.register(sk.fileno(), select.EPOLLIN)
 
     # ---- control --------------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -238,8 +231,6 @@ class SimServer:
         return self._stop_reason
 
     def close(self) -> None:
-        if self._poller is not None:
-            self._poller.close()
         self.sock.close()
         if self.ctl_sock is not None:
             self.ctl_sock.close()
@@ -520,26 +511,23 @@ class SimServer:
         brought the awaited HIL_ACTUATOR_CONTROLS: the usual frame then takes one ``recvfrom``,
         not a second one that finds the socket empty; what came after it is read by the next
         poll, before the next frame's answer."""
+        # (select(), not epoll: its timeout has microsecond resolution, epoll's whole
+        # milliseconds, and the free-running and paced loops wait to the frame's due time)
         try:
-            if self._poller is not None:
-                ev = self._poller.poll(max(0.0, timeout_s))
-                if not ev:
-                    return
-                control = len(ev) > 1 or ev[0][0] != self._sock_fd  # (only two sockets registered)
-            else:
-                r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
-                if not r:
-                    return
-                control = self.ctl_sock in r
-        except (InterruptedError, ValueError, OSError):
+            r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
+        except (InterruptedError, ValueError):
             return
-        if control and self.ctl_sock is not None:
+        if not r:
+            return
+        if self.ctl_sock is not None and self.ctl_sock in r:
             for _ in range(64):
                 try:
                     data, addr = self.ctl_sock.recvfrom(4096)
                 except OSError:
                     break
                 self._on_control(data, addr)
+            if self.sock not in r:
+                return
         recv = self.sock.recvfrom
         for _ in range(256):
             try:
