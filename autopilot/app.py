@@ -251,6 +251,8 @@ class AutopilotProcess:
         self.tlog = None
         if args.tlog is not None:
             self.tlog = TlogWriter(args.tlog, flush_s=TLOG_FLUSH_S)
+        # faster than real time only (at --speed 1 a frame comes every 4 ms of wall time anyway)
+        flush_s = TELEMETRY_FLUSH_S if args.speed == 0 or args.speed > 1.5 else 0.0
         self.gcs = GcsLink(
             self.params,
             self.core,
@@ -262,7 +264,7 @@ class AutopilotProcess:
             signing=self.signing,
             link_id=0,
             mission=self.core.commander.nav,
-            flush_s=TELEMETRY_FLUSH_S,
+            flush_s=flush_s,
         )
         self.api = GcsLink(
             self.params,
@@ -274,7 +276,7 @@ class AutopilotProcess:
             signing=self.signing,
             link_id=1,
             mission=self.core.commander.nav,
-            flush_s=TELEMETRY_FLUSH_S,
+            flush_s=flush_s,
         )
         self.links = (self.gcs, self.api)
         self.log_dir = Path(args.log_dir) if args.log_dir else None
