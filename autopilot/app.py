@@ -25,7 +25,9 @@ import argparse
 import dataclasses
 import json
 import logging
+import math
 import resource
+import select
 import signal
 import sys
 import time
@@ -51,7 +53,7 @@ from autopilot.mission import MissionItem, load_mission, save_mission
 from autopilot.params import ParamStore
 from autopilot.plan_cache import DiskPlanCache, default_dir
 from autopilot.signing import DEFAULT_KEY_FILE, SigningKeyError, SigningState
-from autopilot.sim_link import SimLink, merge_frames
+from autopilot.sim_link import SimLink
 from autopilot.ulog import Sink
 from autopilot.ulog_logger import FlightLogger, LogInfo
 from autopilot.warmup import warm_up
@@ -76,6 +78,11 @@ LINK_HOUSEKEEPING_S = 0.02  # wall seconds between polls of links that select() 
 # wall seconds between two reads of the GCS/API links: a flood cannot keep the loop spinning on
 # their sockets (it waits on the simulator alone in between); a poll reads up to 256 datagrams
 LINK_MIN_POLL_S = 0.002
+# the GCS and API links' telemetry of several frames shares a datagram until its oldest packet is
+# this many wall seconds old (GcsLink flush_s; PX4's MAVLink thread sends once per loop of
+# 1.5-10 ms): at --speed 0 the clients are woken about every 5 ms instead of every few frames
+TELEMETRY_FLUSH_S = 0.005
+TLOG_FLUSH_S = 0.2  # --tlog: the recorded packets reach the file at least this often (wall s)
 SENSOR_TIMEOUT_S = 0.4  # wall s without a simulator frame (lockstep: its clock stops too) -> report it
 
 
@@ -243,7 +250,9 @@ class AutopilotProcess:
         self.sim = SimLink(args.sim_host, args.sim_port)
         self.tlog = None
         if args.tlog is not None:
-            self.tlog = TlogWriter(args.tlog)
+            self.tlog = TlogWriter(args.tlog, flush_s=TLOG_FLUSH_S)
+        # faster than real time only (at --speed 1 a frame comes every 4 ms of wall time anyway)
+        flush_s = TELEMETRY_FLUSH_S if args.speed == 0 or args.speed > 1.5 else 0.0
         self.gcs = GcsLink(
             self.params,
             self.core,
@@ -255,6 +264,7 @@ class AutopilotProcess:
             signing=self.signing,
             link_id=0,
             mission=self.core.commander.nav,
+            flush_s=flush_s,
         )
         self.api = GcsLink(
             self.params,
@@ -266,6 +276,7 @@ class AutopilotProcess:
             signing=self.signing,
             link_id=1,
             mission=self.core.commander.nav,
+            flush_s=flush_s,
         )
         self.links = (self.gcs, self.api)
         self.log_dir = Path(args.log_dir) if args.log_dir else None
@@ -407,6 +418,7 @@ class AutopilotProcess:
             for link in self.links:
                 link.poll(wall)
                 link.service(_LazySnapshot(self.core), t_us)
+                link.flush()
             if not self.running:
                 return
         # the prepared controllers and plans live as long as the process: frozen, out of the
@@ -421,12 +433,25 @@ class AutopilotProcess:
 
     def run(self) -> None:
         self._prepare()
-        core = self.core
         sim = self.sim
         link_fds = [link.filenos() for link in self.links]
-        others = [fd for fds in link_fds for fd in fds]
         sim_fd = sim.fileno()
-        no_fds: list[int] = []
+        # two epoll sets registered once (cheaper per wake than select()'s lists): the simulator
+        # alone, and the simulator with the links' sockets
+        wait_sim = select.epoll()
+        wait_all = select.epoll()
+        wait_sim.register(sim_fd, select.EPOLLIN)
+        for fd in (sim_fd, *[fd for fds in link_fds for fd in fds]):
+            wait_all.register(fd, select.EPOLLIN)
+        try:
+            self._loop(wait_sim, wait_all, sim_fd, link_fds)
+        finally:
+            wait_sim.close()
+            wait_all.close()
+
+    def _loop(self, wait_sim: select.epoll, wait_all: select.epoll, sim_fd: int, link_fds: list[list[int]]) -> None:
+        core = self.core
+        sim = self.sim
         last_hello = 0.0
         last_poll = 0.0
         last_link_poll = 0.0
@@ -435,6 +460,8 @@ class AutopilotProcess:
         frames = 0
         last_act: ActuatorCommand | None = None
         last_ulog_flush = 0.0
+        flush_at = math.inf  # when telemetry waiting in the links is due to go out (wall s)
+        gcs, api = self.links
         mark = self.profiler.mark  # a no-op unless --profile-frames
         self.profiler.start()
         P_GC, P_FLUSH, P_WAIT, P_POLL, P_FWD, P_READ, P_CORE = range(7)  # PROFILE_STAGES
@@ -452,15 +479,30 @@ class AutopilotProcess:
                 sim.hello()
                 last_hello = wall
             links_due = wall - last_link_poll >= LINK_MIN_POLL_S
-            readable = sim.wait_readable(0.05 if links_due else LINK_MIN_POLL_S, others if links_due else no_fds)
+            timeout = 0.05 if links_due else LINK_MIN_POLL_S
+            if flush_at - wall < timeout:
+                timeout = max(0.0, flush_at - wall)
+            try:
+                events = (wait_all if links_due else wait_sim).poll(timeout)
+            except OSError:
+                events = []
+            sim_ready = links_ready = False
+            for fd, _ in events:
+                if fd == sim_fd:
+                    sim_ready = True
+                else:
+                    links_ready = True
             mark(P_WAIT)
             wall = time.monotonic()
-            # a link is read when select() says it has data; every LINK_HOUSEKEEPING_S of wall
+            if wall >= flush_at:  # no frame came to send it with (e.g. a held clock)
+                flush_at = min(gcs.flush(wall), api.flush(wall))
+            # a link is read when epoll says it has data; every LINK_HOUSEKEEPING_S of wall
             # time all are polled anyway (expiry of clients / pending commands, parameter pump)
             housekeeping = wall - last_poll >= LINK_HOUSEKEEPING_S
             if housekeeping:
                 last_poll = wall
-            if housekeeping or len(readable) > (sim_fd in readable):  # a link's socket has data
+            if housekeeping or links_ready:  # a link's socket has data
+                readable = {fd for fd, _ in events}
                 for link, fds in zip(self.links, link_fds, strict=True):
                     if housekeeping or any(fd in readable for fd in fds):
                         link.poll(wall)
@@ -470,7 +512,7 @@ class AutopilotProcess:
             # its clock), so that the simulator applies them before it steps the next frame
             self._forward_sim_requests()
             mark(P_FWD)
-            if sim_fd not in readable:
+            if not sim_ready:
                 if frames and wall - last_frame_wall > SENSOR_TIMEOUT_S and wall >= next_timeout_report:
                     self._sensor_timeout(True, wall - last_frame_wall)  # then every second while it lasts
                     next_timeout_report = wall + 1.0
@@ -478,8 +520,10 @@ class AutopilotProcess:
                     sim.hello()  # keep the simulator aware of us (e.g. it restarted)
                     last_hello = wall
                 continue
-            frame = sim.read()
-            self._complete_sim_acks(sim.take_acks())
+            frame = sim.read_latest()  # frames queued up: the newest, the older ones merged in
+            acks = sim.take_acks()
+            if acks:
+                self._complete_sim_acks(acks)
             mark(P_READ)
             if sim.held:  # a held clock (the simulator's test control) is not a sensor timeout
                 last_frame_wall = wall
@@ -487,11 +531,6 @@ class AutopilotProcess:
                 continue
             self.budget.begin()
             self.cpu_budget.begin()
-            while (newer := sim.read()) is not None:  # frames queued up: fly the newest only
-                if newer.imu.time_us > frame.imu.time_us:
-                    sim.stats.skipped_frames += 1
-                frame = merge_frames(frame, newer)
-            self._complete_sim_acks(sim.take_acks())
             if last_act is not None and frame.imu.time_us <= last_act.time_us:
                 # the simulator sent a frame again (our answer was late, e.g. a long planning step):
                 # answer it with what we already sent instead of stepping the controllers twice
@@ -527,6 +566,7 @@ class AutopilotProcess:
             shared: dict[int, list[MAVLink_message]] = {}  # the snapshot's messages, built once for both links
             for link in self.links:
                 link.service(snapshot, frame.imu.time_us, shared)
+            flush_at = min(gcs.flush_deadline(), api.flush_deadline())
             mark(P_STREAMS)
             self.profiler.frame(frame.imu.time_us, phase)
 

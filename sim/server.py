@@ -505,8 +505,14 @@ class SimServer:
             bool(v[_ACT_MODE] & MAV_MODE_FLAG_SAFETY_ARMED),
         )
 
-    def poll(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for datagrams and handle all that are queued."""
+    def poll(self, timeout_s: float, answer: bool = False) -> None:
+        """Wait up to ``timeout_s`` for datagrams and handle those queued (at most 256). With
+        ``answer`` (the lockstep wait for the frame's command) it stops at the datagram that
+        brought the awaited HIL_ACTUATOR_CONTROLS: the usual frame then takes one ``recvfrom``,
+        not a second one that finds the socket empty; what came after it is read by the next
+        poll, before the next frame's answer."""
+        # (select(), not epoll: its timeout has microsecond resolution, epoll's whole
+        # milliseconds, and the free-running and paced loops wait to the frame's due time)
         try:
             r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
         except (InterruptedError, ValueError):
@@ -531,6 +537,8 @@ class SimServer:
             except OSError:
                 return  # e.g. ICMP port unreachable from a previous send (Linux reports it here)
             self._receive(data, addr)
+            if answer and self._cmd is not None:
+                return
 
     def _receive(self, data: bytes, addr: tuple[str, int]) -> None:
         """Handle one datagram. The usual one, a single unsigned hot packet (the frame's
@@ -598,7 +606,7 @@ class SimServer:
                     self.send_frame(frame, False)
                     last_send = time.monotonic()
                     continue
-                self.poll(min(remaining, 0.2))
+                self.poll(min(remaining, 0.2), answer=True)
             if self._cmd is None:
                 break
             self.sim.advance(self._cmd)
