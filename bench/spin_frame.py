@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+import gcs_tools.campaign as campaign
 from autopilot.core import Autopilot
 from autopilot.ftc.mpc import LaguerreMpc
 from autopilot.ftc.spin_controller import SpinController
@@ -218,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     record = args.trace_out is not None or args.trace_in is not None
     fls = flights(args.seed)
+    # every flight flies all its frames here: the campaign's shared onset (the frames before the
+    # fault flown once per process for flights that share them) would leave 8 s out of the CPU
+    campaign.SHARE_PREFIXES = False
     run_flight(fls[0])  # a first flight: numba's cache, the plan store, the imports
     print(f"one process, seed {args.seed}, CPU = time.process_time of run_flight (load {os.getloadavg()[0]:.2f})")
     print(
