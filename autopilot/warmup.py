@@ -36,7 +36,7 @@ from autopilot.core import Autopilot
 from autopilot.estimator import PositionEstimator, PositionNoise
 from autopilot.fdi import FdiConfig, RotorFaultDetector, _fdi_kernel
 from autopilot.ftc.hildreth import hildreth_qp
-from autopilot.ftc.spin_controller import SpinConfig, SpinController, _force_model, _rotor_commands
+from autopilot.ftc.spin_controller import SpinConfig, SpinController, _force_model, _frame_step, _rotor_commands
 from autopilot.ftc.spinup_plan import _step, hover_forces
 from autopilot.params import ParamStore
 from ftc_common.messages import GpsFix, ImuFrame
@@ -59,7 +59,7 @@ def _cached(kernels: tuple[object, ...]) -> bool | None:
 def _compile_part_b(model: VehicleParams) -> None:
     """What the helper compiles: the rotor fault detector (in the air) and the spin-up planner's
     model step and motor model (the planning and the rehearsal of a loss, :meth:`Autopilot.prepare_spin`),
-    and Hildreth's kernel; on scratch objects."""
+    Hildreth's kernel and the spinning controller's frame kernels; on scratch objects."""
     n = model.n_rotors
     det = RotorFaultDetector(model, FdiConfig())
     w = (model.hover_speed_rad_s,) * n
@@ -72,6 +72,18 @@ def _compile_part_b(model: VehicleParams) -> None:
         planner.motor(f, f, 0.004)
     # Hildreth's kernel (FTC_MPC_SOLVER 1, settable in flight): a constrained 2-variable QP
     hildreth_qp(np.eye(2), np.array([-1.0, -1.0]), np.eye(2), np.array([0.5, 0.5]))
+    # the spinning controller's frame kernels (the MPC frame, the switch, the planned frame)
+    _warm_spin_update(model)
+    _warm_spin_frame(model)
+
+
+def _warm_spin_update(model: VehicleParams) -> None:
+    """The spinning MPC frame after a loss of rotor 1 (OSQP set-up and solves) on scratch objects."""
+    spin = SpinController(model, (0,), SpinConfig(spinup_plan=False))
+    sp = PositionSetpoint((0.0, 0.0, -10.0))
+    for k in range(WARM_FRAMES):
+        st = FlightState(k * 4000, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -9.80665))
+        spin.update(st, sp, 0.004)
 
 
 def _refresh_numba() -> None:
@@ -87,7 +99,7 @@ def _refresh_numba() -> None:
 
 def start_helper(
     model: VehicleParams,
-    kernels: tuple[object, ...] = (_fdi_kernel, _step),
+    kernels: tuple[object, ...] = (_fdi_kernel, _step, _frame_step),
     target: Callable[[VehicleParams], None] = _compile_part_b,
     need_free_core: bool = True,
 ) -> multiprocessing.process.BaseProcess | None:
@@ -133,12 +145,6 @@ def warm_up(model: VehicleParams, parallel: bool = False) -> None:
         if helper.exitcode != 0:
             print(f"autopilot: the kernel-compiling helper stopped (exit code {helper.exitcode})", file=sys.stderr)
     _compile_part_b(model)  # from the cache when the helper compiled it
-    spin = SpinController(model, (0,), SpinConfig(spinup_plan=False))
-    sp = PositionSetpoint((0.0, 0.0, -10.0))
-    for k in range(WARM_FRAMES):
-        st = FlightState(k * 4000, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -9.80665))
-        spin.update(st, sp, 0.004)
-    _warm_spin_frame(model)
     if helper is not None:
         print(f"autopilot: flight kernels ready in {time.perf_counter() - t0:.1f} s", flush=True)
 
