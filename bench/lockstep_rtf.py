@@ -47,6 +47,7 @@ from autopilot.interfaces import BatteryState, VehicleSnapshot  # noqa: E402
 from ftc_common.vehicle import load_vehicle  # noqa: E402
 from gcs_tools.inprocess import InProcessPair  # noqa: E402
 from gcs_tools.scripted import sitl_pair  # noqa: E402
+from gcs_tools.traces import compare_traces, load_trace, save_trace  # noqa: E402
 from sim import physics as ph  # noqa: E402
 from sim.config import SimConfig, WindConfig  # noqa: E402
 from sim.faults import FailureType, FailureUnit, ScheduledFault  # noqa: E402
@@ -551,30 +552,6 @@ def trace_all(vehicle: str) -> dict[str, np.ndarray]:
     return out
 
 
-def compare_traces(new: dict[str, np.ndarray], base: dict[str, np.ndarray]) -> bool:
-    """Print the largest difference per record; True when every record is identical."""
-    same = True
-    for k in sorted(set(new) | set(base)):
-        if k not in new or k not in base:
-            print(f"  {k:<34} only in {'the stored run' if k in base else 'this run'}")
-            same = False
-            continue
-        a, b = new[k], base[k]
-        if a.shape != b.shape:
-            print(f"  {k:<34} shapes differ: {a.shape} vs {b.shape}")
-            same = False
-            continue
-        if a.dtype.kind in "US":
-            eq = bool(np.array_equal(a, b))
-            print(f"  {k:<34} {'identical' if eq else 'differs'} ({len(a)} texts)")
-        else:
-            eq = bool(np.array_equal(a, b, equal_nan=True))
-            d = float(np.nanmax(np.abs(a - b))) if a.size else 0.0
-            print(f"  {k:<34} largest difference {d:.3g} ({'identical' if eq else 'differs'})")
-        same = same and eq
-    return same
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vehicle", default="eth")
@@ -588,11 +565,10 @@ def main(argv: list[str] | None = None) -> int:
         print("== determinism flights (in-process, seed 3: " + ", ".join(f[0] for f in _TRACE_FLIGHTS) + ") ==")
         tr = trace_all(args.vehicle)
         if args.trace_out is not None:
-            np.savez(args.trace_out, **tr)  # type: ignore[arg-type]
+            save_trace(args.trace_out, tr)
             print(f"  stored in {args.trace_out}")
         if args.trace_in is not None:
-            with np.load(args.trace_in) as f:
-                base = {k: f[k] for k in f.files}
+            base = load_trace(args.trace_in)
             print("  identical to the stored flights" if compare_traces(tr, base) else "  NOT identical")
         if args.trace_only:
             return 0

@@ -49,6 +49,7 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 from ftc_common.messages import ActuatorCommand  # noqa: E402
 from gcs_tools.inprocess import InProcessPair  # noqa: E402
 from gcs_tools.scripted import Gcs, sitl_pair  # noqa: E402
+from gcs_tools.traces import compare_traces, load_trace, save_trace  # noqa: E402
 from sim.config import SimConfig, WindConfig  # noqa: E402
 from sim.faults import FailureType, FailureUnit, ScheduledFault  # noqa: E402
 from sim.server import SimServer  # noqa: E402
@@ -346,20 +347,12 @@ def trace_compare(args: argparse.Namespace) -> None:
         f"{tr['land_summary'][3]:.0f} touchdown(s) at {tr['land_touchdown'][:, 0] * 1e-6} s"
     )
     if args.trace_out is not None:
-        np.savez(args.trace_out, **tr)  # type: ignore[arg-type]
+        save_trace(args.trace_out, tr)
         print(f"  stored in {args.trace_out}")
     if args.trace_in is not None:
-        base = np.load(args.trace_in)
-        for k in tr:
-            if k not in base:
-                print(f"  {k:<16} not in {args.trace_in}")
-                continue
-            a, b = tr[k], base[k]
-            if a.shape != b.shape:
-                print(f"  {k:<16} shapes differ: {a.shape} vs {b.shape}")
-                continue
-            d = float(np.max(np.abs(a - b))) if a.size else 0.0
-            print(f"  {k:<16} largest difference {d:.3g} ({'identical' if np.array_equal(a, b) else 'differs'})")
+        print(
+            "  identical to the stored flights" if compare_traces(tr, load_trace(args.trace_in)) else "  NOT identical"
+        )
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from autopilot.ftc.mpc import LaguerreMpc
 from autopilot.ftc.spin_controller import SpinController
 from gcs_tools.campaign import Flight, parse_spec, run_flight
 from gcs_tools.inprocess import InProcessPair
+from gcs_tools.traces import compare_traces, load_trace, save_trace
 
 SPEC = """
 [campaign]
@@ -191,25 +192,6 @@ def fly(fl: Flight, record: bool) -> tuple[dict[str, Any], dict[str, np.ndarray]
     return row, tr
 
 
-def compare(new: dict[str, np.ndarray], base: dict[str, np.ndarray]) -> bool:
-    same = True
-    for k in sorted(set(new) | set(base)):
-        if k not in new or k not in base:
-            print(f"  {k:<28} only in {'the stored run' if k in base else 'this run'}")
-            same = False
-            continue
-        a, b = new[k], base[k]
-        if a.shape != b.shape:
-            print(f"  {k:<28} shapes differ: {a.shape} vs {b.shape}")
-            same = False
-            continue
-        eq = bool(np.array_equal(a, b, equal_nan=True))
-        d = float(np.nanmax(np.abs(a - b))) if a.size else 0.0
-        print(f"  {k:<28} largest difference {d:.3g} ({'identical' if eq else 'differs'})")
-        same = same and eq
-    return same
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=1)
@@ -242,13 +224,11 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_split:
         split_table(args.seed)
     if args.trace_out is not None:
-        np.savez(args.trace_out, **traces)  # type: ignore[arg-type]
+        save_trace(args.trace_out, traces)
         print(f"trace stored in {args.trace_out}")
     if args.trace_in is not None:
-        with np.load(args.trace_in) as f:
-            base = {k: f[k] for k in f.files}
         print(f"compared with {args.trace_in}:")
-        print("  identical" if compare(traces, base) else "  NOT identical")
+        print("  identical" if compare_traces(traces, load_trace(args.trace_in)) else "  NOT identical")
     return 0
 
 
