@@ -2,9 +2,9 @@
 
 1. The complete-loss flight of ``bench/campaign.py``'s mix (rotor 1 off at 8 s, hover, gusts
    0.5 m/s, landing commanded at 20 s, flown until disarmed; seed 1) in one process with
-   :func:`gcs_tools.campaign.run_flight`: simulated s, CPU s (``time.process_time``, the flight's
-   own set-up and warm-up included, as ``run_flight`` counts them) and x real time (sim s per CPU
-   s). The same for two opposing rotors (1 and 3).
+   :func:`gcs_tools.campaign.run_flight` (whole flights: ``share_onset=False``): simulated s,
+   CPU s (``time.process_time``, the flight's own set-up and warm-up included, as ``run_flight``
+   counts them) and x real time (sim s per CPU s). The same for two opposing rotors (1 and 3).
 2. The spinning frame split by part: the same complete-loss flight once more with
    ``time.thread_time`` around the autopilot's ``on_frame``, ``SpinController.update`` and
    ``LaguerreMpc.qp_solve`` (the OSQP calls; ``solve``, the whole MPC step, where there is no
@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 
-import gcs_tools.campaign as campaign
 from autopilot.core import Autopilot
 from autopilot.ftc.mpc import LaguerreMpc
 from autopilot.ftc.spin_controller import SpinController
@@ -145,7 +144,7 @@ class _Split:
 def split_table(seed: int) -> None:
     fl = flights(seed)[0]
     with _Split() as s:
-        row = run_flight(fl)
+        row = run_flight(fl, share_onset=False)
     if row["error"]:
         raise RuntimeError(row["error"])
     kind = np.array([r[0] for r in s.rows])
@@ -181,9 +180,9 @@ def split_table(seed: int) -> None:
 
 def fly(fl: Flight, record: bool) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     if not record:
-        return run_flight(fl), {}
+        return run_flight(fl, share_onset=False), {}
     with _Recorder() as rec:
-        row = run_flight(fl)
+        row = run_flight(fl, share_onset=False)
     tr = {
         "sim_x": np.array(rec.sim_x),
         "cmd": np.array(rec.cmd, dtype=float),
@@ -201,10 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     record = args.trace_out is not None or args.trace_in is not None
     fls = flights(args.seed)
-    # every flight flies all its frames here: the campaign's shared onset (the frames before the
-    # fault flown once per process for flights that share them) would leave 8 s out of the CPU
-    campaign.SHARE_PREFIXES = False
-    run_flight(fls[0])  # a first flight: numba's cache, the plan store, the imports
+    run_flight(fls[0], share_onset=False)  # a first flight: numba's cache, the plan store, the imports
     print(f"one process, seed {args.seed}, CPU = time.process_time of run_flight (load {os.getloadavg()[0]:.2f})")
     print(
         f"{'flight':<14} {'sim s':>6} {'CPU s':>6} {'x real time':>11} {'us/frame':>8} {'alt loss m':>10} {'error':>6}"

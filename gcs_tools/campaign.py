@@ -497,7 +497,6 @@ def _metrics(f: Flight, m: _Measured) -> dict[str, Any]:
 
 
 PREFIXES_KEEP = 4  # flights flown to their onset kept per worker process (:func:`_fly_inprocess`)
-SHARE_PREFIXES = True  # False: every flight flies its frames before the onset itself (tests)
 _prefixes: dict[tuple[object, ...], _InProcessFlight] = {}
 
 
@@ -606,7 +605,7 @@ class _InProcessFlight:
                     tracker.estimate(fs.time_us, fs.effectiveness_est)
 
 
-def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dict[str, Any]:
+def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float, share_onset: bool = True) -> dict[str, Any]:
     """The flight on the in-process pair, the fault scheduled in the simulator. The frames before
     the one the fault hits are the same for every flight of a :func:`prefix_key`: a worker flies
     them once and keeps the flight there (:data:`PREFIXES_KEEP`); every flight then flies on
@@ -620,16 +619,16 @@ def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dic
 
     w0 = time.monotonic()
     key = prefix_key(f)
-    start = _prefixes.get(key) if SHARE_PREFIXES else None
+    start = _prefixes.get(key) if share_onset else None
     shared_s = 0.0 if start is None else start.pair.t_s  # simulated s this flight does not fly itself
     if start is None:
         start = _InProcessFlight(f)
         start.run(start.onset_us, w0, wall_limit_s, before_onset=True)
-        if SHARE_PREFIXES and start.shareable:
+        if share_onset and start.shareable:
             while len(_prefixes) >= PREFIXES_KEEP:
                 _prefixes.pop(next(iter(_prefixes)))
             _prefixes[key] = start
-    fl = copy.deepcopy(start) if SHARE_PREFIXES and start.shareable else start
+    fl = copy.deepcopy(start) if share_onset and start.shareable else start
     pair = fl.pair
     ftype = FailureType.WRONG if f.fault == "partial" else FailureType.OFF
     pair.sim.schedule(
@@ -838,16 +837,22 @@ def _fly_udp(f: Flight, wall_limit_s: float, land_timeout_s: float) -> dict[str,
 
 
 def run_flight(
-    f: Flight, transport: str = "inprocess", wall_limit_s: float = 600.0, land_timeout_s: float = 60.0
+    f: Flight,
+    transport: str = "inprocess",
+    wall_limit_s: float = 600.0,
+    land_timeout_s: float = 60.0,
+    share_onset: bool = True,
 ) -> dict[str, Any]:
     """Fly one flight and return its results row; an exception or an overrun is recorded in
-    the row's ``error`` (never raised), so that the campaign goes on."""
+    the row's ``error`` (never raised), so that the campaign goes on. ``share_onset`` (in
+    process): fly on from this process's kept flight of the same :func:`prefix_key` (False:
+    the flight flies all its frames itself, and none is kept)."""
     w0, c0 = time.monotonic(), time.process_time()
     try:
         if transport == "udp":
             metrics = _fly_udp(f, wall_limit_s, land_timeout_s)
         else:
-            metrics = _fly_inprocess(f, wall_limit_s, land_timeout_s)
+            metrics = _fly_inprocess(f, wall_limit_s, land_timeout_s, share_onset)
         metrics["wall_s"] = time.monotonic() - w0
         metrics["cpu_s"] = time.process_time() - c0
         metrics["error"] = ""

@@ -108,14 +108,13 @@ def _same(a: dict[str, object], b: dict[str, object]) -> bool:
     return {k: norm(v) for k, v in a.items() if k not in skip} == {k: norm(v) for k, v in b.items() if k not in skip}
 
 
-def test_flights_flown_on_from_a_shared_onset_are_the_flights_flown_whole(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_flights_flown_on_from_a_shared_onset_are_the_flights_flown_whole() -> None:
     partial, none = _flight("partial", 2, 0.5), _flight("none", 0, 1.0)
     assert prefix_key(partial) == prefix_key(none)
     campaign._prefixes.clear()
     shared = [run_flight(partial), run_flight(none)]  # the first flies the frames before the onset, keeps them
     assert prefix_key(partial) in campaign._prefixes
-    monkeypatch.setattr(campaign, "SHARE_PREFIXES", False)
-    whole = [run_flight(partial), run_flight(none)]  # each on its own, no copy
+    whole = [run_flight(partial, share_onset=False), run_flight(none, share_onset=False)]  # no copy
     campaign._prefixes.clear()
     assert [r["error"] for r in shared] == ["", ""] and [r["detected"] for r in shared] == [True, False]
     assert _same(shared[0], whole[0]) and _same(shared[1], whole[1])
