@@ -40,7 +40,7 @@ from autopilot.control import (
     euler_of,
     nominal_wrench,
 )
-from autopilot.control_types import FlightState, PositionSetpoint, WrenchSetpoint
+from autopilot.control_types import FlightState, PositionSetpoint, Vec3, WrenchSetpoint
 from autopilot.estimator import TRUST_ALL, Estimator, PositionNoise, SensorTrust, quat_rotate_inv
 from autopilot.estimator import AttitudeGains as EstAttGains
 from autopilot.fdi import FDI_PARAMS, FaultStatus, FdiConfig, RotorFaultDetector
@@ -130,6 +130,33 @@ _OFF, _IDLE = Demand.OFF, Demand.IDLE
 _GPS, _BARO = Sensor.GPS, Sensor.BARO
 
 
+_new = object.__new__
+
+
+def _flight_state(t: int, q: tuple[float, float, float, float], w: Vec3, p: Vec3, v: Vec3, a: Vec3) -> FlightState:
+    """``FlightState(t, q, w, p, v, a)`` without the frozen ``__init__``'s six
+    ``object.__setattr__`` calls (~1 us; built every frame)."""
+    r = _new(FlightState)
+    d = r.__dict__
+    d["time_us"] = t
+    d["quat_wxyz"] = q
+    d["omega_frd_rad_s"] = w
+    d["pos_ned_m"] = p
+    d["vel_ned_m_s"] = v
+    d["accel_frd_m_s2"] = a
+    return r
+
+
+def _actuator_command(t: int, controls: tuple[float, ...], armed: bool) -> ActuatorCommand:
+    """``ActuatorCommand(t, controls, armed)`` without the frozen ``__init__``'s setattr calls."""
+    r = _new(ActuatorCommand)
+    d = r.__dict__
+    d["time_us"] = t
+    d["controls"] = controls
+    d["armed"] = armed
+    return r
+
+
 def _is_mode(p: tuple[float, ...], mode: Px4Mode) -> bool:
     """DO_SET_MODE's params ask for the PX4 ``mode`` (custom mode, its main mode; no sub mode)."""
     return math.isfinite(p[0]) and int(p[0]) & 1 == 1 and math.isfinite(p[1]) and int(p[1]) == mode.main_mode
@@ -201,6 +228,9 @@ class Autopilot:
         self.controller = "nominal"
         self._wrench: WrenchSetpoint | None = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
         self._wrench_raw: tuple[float, tuple[float, float, float]] = (0.0, (0.0, 0.0, 0.0))
+        # the spinning controller's speed commands [rad/s] the wrench is made from when read
+        # (None: the wrench is _wrench_raw's)
+        self._wrench_w: tuple[float, ...] | None = None
         self.rate_sp = (0.0, 0.0, 0.0)
         self._att_sp: AttitudeSetpoint | None = None
         self._att_sp_raw: tuple[tuple[float, float, float, float], float] | None = None
@@ -234,14 +264,22 @@ class Autopilot:
 
     @property
     def wrench(self) -> WrenchSetpoint:
-        """The wrench set point of the last frame (thrust [N], FRD torques [N m]; built when read)."""
+        """The wrench set point of the last frame (thrust [N], FRD torques [N m]; built when read:
+        on the nominal cascade from its thrust and torques, under the spinning controller the
+        wrench of its speed commands, ``E w^2``)."""
         if self._wrench is None:
-            self._wrench = WrenchSetpoint(*self._wrench_raw)
+            w = self._wrench_w
+            if w is None:
+                self._wrench = WrenchSetpoint(*self._wrench_raw)
+            else:
+                wr = self._E @ np.square(np.asarray(w))
+                self._wrench = WrenchSetpoint(float(wr[0]), (float(wr[1]), float(wr[2]), float(wr[3])))
         return self._wrench
 
     @wrench.setter
     def wrench(self, value: WrenchSetpoint) -> None:
         self._wrench = value
+        self._wrench_w = None
 
     @property
     def att_sp(self) -> AttitudeSetpoint | None:
@@ -883,12 +921,12 @@ class Autopilot:
         else:
             est.step(imu, gps_ned)
         if self._gt_ctrl and truth is not None:
-            state = FlightState(
+            state = _flight_state(
                 t, truth.quat_wxyz, truth.omega_frd_rad_s, truth.pos_ned_m, truth.vel_ned_m_s, est.accel
             )
         else:
             pos, vel = est.pos.pos_vel()
-            state = FlightState(t, est.att.q, est.omega, pos, vel, est.accel)
+            state = _flight_state(t, est.att.q, est.omega, pos, vel, est.accel)
         self.state = state
 
         cmd_out = self.commander.update(state, dt)
@@ -907,7 +945,7 @@ class Autopilot:
             self.speed_cmd = (w,) * n
             self.controls = tuple(w / self.model.rotor_speed_max_rad_s for _ in range(n))
             self.wrench = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
-            return ActuatorCommand(t, self.controls, True)
+            return _actuator_command(t, self.controls, True)
 
         sp = cmd_out.setpoint
         if self.commander.mode == _OFFBOARD:
@@ -918,16 +956,16 @@ class Autopilot:
             self._manual_mode = None
         self.last_sp = sp
         if self.spin is not None:
-            if not all(math.isfinite(v) for v in sp.vel_ff_ned_m_s):  # an offboard acceleration-only axis
+            vx, vy, vz = sp.vel_ff_ned_m_s
+            if not math.isfinite(vx + vy + vz):  # an offboard acceleration-only axis (NaN), or inf
                 fx, fy, fz = (v if math.isfinite(v) else 0.0 for v in sp.vel_ff_ned_m_s)
                 sp = replace(sp, vel_ff_ned_m_s=(fx, fy, fz))
             out = self.spin.update(state, sp, dt)
-            self.speed_cmd = out.speed_cmd_rad_s
+            self.speed_cmd = speeds = out.speed_cmd_rad_s
             w_max = self.model.rotor_speed_max_rad_s
-            self.controls = tuple(min(1.0, max(0.0, w / w_max)) for w in out.speed_cmd_rad_s)
-            w2 = np.square(np.asarray(out.speed_cmd_rad_s))
-            wr = self._E @ w2
-            self.wrench = WrenchSetpoint(float(wr[0]), (float(wr[1]), float(wr[2]), float(wr[3])))
+            self.controls = tuple([min(1.0, max(0.0, w / w_max)) for w in speeds])
+            self._wrench_w = speeds
+            self._wrench = None  # E w^2, built when read (:attr:`wrench`)
             if out.qp_status == "plan":  # a planned spin-up frame: no QP solved
                 self.extra.pop("MPC_SOLVE_US", None)
                 self._report_plan()
@@ -935,7 +973,7 @@ class Autopilot:
                 self.extra["MPC_SOLVE_US"] = out.solve_time_s * 1e6
             self.extra["AXIS_ERR_DEG"] = out.axis_error_deg
             self._detect(imu)
-            return ActuatorCommand(t, self.controls, True)
+            return _actuator_command(t, self.controls, True)
         att_tgt = self.offboard.attitude if self.commander.mode == _OFFBOARD else None
         eff = self.effectiveness if self.controller == "ftc_partial" else None
         if att_tgt is None and self.tuner is None:
@@ -946,6 +984,7 @@ class Autopilot:
             self._att_sp_raw = (q_sp, thrust)
             self._att_sp = None  # built when read (:attr:`att_sp`)
             self._wrench_raw = (thrust, torque)
+            self._wrench_w = None
             self._wrench = None  # built when read (:attr:`wrench`)
         else:
             if att_tgt is not None:  # offboard attitude or body rates, plus thrust
@@ -964,7 +1003,7 @@ class Autopilot:
             self.extra["yaw_given_up"] = 1.0
             self.say(Severity.WARNING, "FTC: yaw authority insufficient, yaw sacrificed")
         self._detect(imu)
-        return ActuatorCommand(t, self.controls, True)
+        return _actuator_command(t, self.controls, True)
 
     # ------------------------------------------------------------------ faults
     def _attitude_check(self, state: FlightState) -> bool:
@@ -1005,24 +1044,25 @@ class Autopilot:
         self._fs_src = det
         self._fs = None  # the step's FaultStatus: built when read (:attr:`fault_status`)
         lams = det.lam
-        extra = self.extra
-        for key, lam in zip(self._lam_keys, lams, strict=True):
-            extra[key] = lam
+        self.extra.update(zip(self._lam_keys, lams, strict=True))
         if not det.any_failed:
             return
-        fs = self.fault_status
-        assert fs is not None
+        # (read from the detector: the FaultStatus record is built only for a new detection)
+        failed = det.failed
         self.effectiveness = tuple(
-            max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(fs.effectiveness_est, fs.failed, strict=True)
+            [max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(lams, failed, strict=True)]
         )
-        for i in fs.newly_detected:
-            self._on_failure(i, fs)
+        if det.newly:
+            fs = self.fault_status
+            assert fs is not None
+            for i in fs.newly_detected:
+                self._on_failure(i, fs)
         if self.spin is None and self.controller == "ftc_partial":
             # a loss first seen as partial whose estimate keeps falling: hand over to the spin controller
             lam_min = float(self.params.get("FTC_SPIN_LAM"))
             if any(
                 f and (lam < lam_min or c)
-                for f, lam, c in zip(fs.failed, self.effectiveness, fs.complete_loss, strict=True)
+                for f, lam, c in zip(failed, self.effectiveness, det.complete, strict=True)
             ):
                 self._switch_to_spin()
 

@@ -897,6 +897,17 @@ class RotorFaultDetector:
         """A rotor has been declared failed (latched until :meth:`reset`)."""
         return self._first_failed >= 0
 
+    @property
+    def failed(self) -> tuple[bool, ...]:
+        """Per rotor, declared failed (latched; :attr:`FaultStatus.failed` of the last step)."""
+        return tuple(self._failed)
+
+    @property
+    def complete(self) -> tuple[bool, ...]:
+        """Per rotor, declared and its last estimate below the off threshold
+        (:attr:`FaultStatus.complete_loss` of the last step)."""
+        return tuple(self._complete)
+
     def status(self) -> FaultStatus:
         """The :class:`FaultStatus` of the last :meth:`step`."""
         lam = self.lam

@@ -568,6 +568,10 @@ class SpinController:
         self._plan_tried = not (config.spinup_plan and eq.feasible and not low_tw and self._opposite is not None)
         self._prepared: SpinupPlan | None = None  # the plan computed ahead (:meth:`prepare`)
         self._plan_k = 0
+        # the plan's frames and the frame up to which its horizontal acceleration limit holds
+        # (frames + plan_post_s / dt_s), kept when the plan is set (read every frame)
+        self._plan_frames = 0
+        self._plan_post_k = 0.0
         self._plan_origin = np.zeros(3)
         self._plan_heading = 0.0
         self._tilt_scale = 1.0
@@ -714,13 +718,16 @@ class SpinController:
         dt = max(float(dt_s), 1e-4)
         if not self._plan_tried:
             self.plan_spinup(state)
-        self._set_tilt_scale()
-        c = self.config
         plan = self.spinup_plan
         a_h_max = self._a_h_max
-        if plan is not None and self._plan_k < plan.frames + c.plan_post_s / c.dt_s:
-            a_h_max = min(a_h_max, c.plan_post_acc_h_m_s2)
-        flying = plan is not None and self._plan_k < plan.frames
+        if plan is None:
+            self._tilt_scale = 1.0
+            flying = False
+        else:
+            self._set_tilt_scale()
+            if self._plan_k < self._plan_post_k:
+                a_h_max = min(a_h_max, self.config.plan_post_acc_h_m_s2)
+            flying = self._plan_k < self._plan_frames
         sp_pos, sp_vel = self._setpoint_floats(sp)
         omega = _floats3(state.omega_frd_rad_s)
         q = state.quat_wxyz
@@ -869,6 +876,8 @@ class SpinController:
         if not np.all(np.isfinite(plan.forces_n)) or not np.all(np.isfinite(plan.gains)):
             return None
         self.spinup_plan = plan
+        self._plan_frames = plan.frames
+        self._plan_post_k = plan.frames + c.plan_post_s / c.dt_s
         self._plan_k = 0
         self._int_pos[:] = 0.0
         return plan
@@ -889,14 +898,14 @@ class SpinController:
 
     def _set_tilt_scale(self) -> None:
         """No position-loop tilt while the plan is flown; back over ``plan_ramp_s`` after it."""
-        p = self.spinup_plan
-        if p is None:
+        if self.spinup_plan is None:
             self._tilt_scale = 1.0
-        elif self._plan_k < p.frames:
+        elif self._plan_k < self._plan_frames:
             self._tilt_scale = 0.0
         else:
-            ramp = self.config.plan_ramp_s
-            self._tilt_scale = 1.0 if ramp <= 0.0 else min(1.0, (self._plan_k - p.frames) * self.config.dt_s / ramp)
+            c = self.config
+            ramp = c.plan_ramp_s
+            self._tilt_scale = 1.0 if ramp <= 0.0 else min(1.0, (self._plan_k - self._plan_frames) * c.dt_s / ramp)
 
     def _plan_command(self, state: FlightState, R: Array) -> Array:
         """The plan's forces for this frame corrected by its LQR gains, within the rotor limits [N]."""
