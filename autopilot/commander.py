@@ -51,6 +51,7 @@ class Demand(Enum):
 # members the per-frame update reads, as module constants (an enum member's class attribute costs
 # ~0.2 us each in Python 3.11, a module global a tenth of that)
 _ON_GROUND, _TAKEOFF, _IN_AIR = LandedState.ON_GROUND, LandedState.TAKEOFF, LandedState.IN_AIR
+_LANDING = LandedState.LANDING
 _AUTO_MISSION, _AUTO_TAKEOFF, _AUTO_RTL, _AUTO_LAND = (
     Px4Mode.AUTO_MISSION,
     Px4Mode.AUTO_TAKEOFF,
@@ -110,6 +111,9 @@ class Commander:
         self._state: FlightState | None = None
         # the last hold output (LOITER / POSCTL): reused while the hold point and heading stay
         self._hold_out: CommanderOutput | None = None
+        # the landing's output, handed out again while its hold, speed and yaw stay (land_step)
+        self._land_out: CommanderOutput | None = None
+        self._land_key: tuple[object, float, float] | None = None
 
     # ----------------------------------------------------------------- helpers
     def _say(self, sev: Severity, text: str) -> None:
@@ -378,7 +382,7 @@ class Commander:
     def land_step(self, state: FlightState, t: int) -> CommanderOutput:
         """One step of the landing (AUTO.LAND, and the end of RTL or a mission's NAV_LAND)."""
         s = self.s
-        self.landed_state = LandedState.LANDING
+        self.landed_state = _LANDING
         hold = self.hold_sp
         height = -state.pos_ned_m[2]
         speed = s.land_speed_m_s if height < s.land_alt1_m else max(s.land_speed_m_s, s.z_vel_max_dn_m_s)
@@ -396,5 +400,12 @@ class Commander:
                 return CommanderOutput(Demand.IDLE, PositionSetpoint(state.pos_ned_m))
         else:
             self.land_candidate_us = None
-        sp = PositionSetpoint((hold[0], hold[1], math.nan), (0.0, 0.0, speed), self.yaw_sp, landing=True)
-        return CommanderOutput(Demand.FLY, sp)
+        out = self._land_out
+        key = self._land_key
+        yaw = self.yaw_sp
+        if out is None or key is None or key[0] is not hold or key[1] != speed or key[2] != yaw:
+            # (the records are immutable: the same one is handed out while nothing changed)
+            sp = PositionSetpoint((hold[0], hold[1], math.nan), (0.0, 0.0, speed), yaw, landing=True)
+            self._land_out = out = CommanderOutput(_FLY, sp)
+            self._land_key = (hold, speed, yaw)
+        return out

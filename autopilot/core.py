@@ -930,16 +930,18 @@ class Autopilot:
         self.state = state
 
         cmd_out = self.commander.update(state, dt)
-        n = self.model.n_rotors
         if self._attitude_check(state):
-            return ActuatorCommand(t, (0.0,) * n, False)
-        if cmd_out.demand == _OFF:
+            return ActuatorCommand(t, (0.0,) * self.model.n_rotors, False)
+        demand = cmd_out.demand
+        if demand == _OFF:
+            n = self.model.n_rotors
             self._reset_controllers()
             self.speed_cmd = (0.0,) * n
             self.controls = (0.0,) * n
             self.wrench = WrenchSetpoint(0.0, (0.0, 0.0, 0.0))
             return ActuatorCommand(t, self.controls, False)
-        if cmd_out.demand == _IDLE:
+        if demand == _IDLE:
+            n = self.model.n_rotors
             self._reset_controllers()
             w = self.model.rotor_speed_min_rad_s
             self.speed_cmd = (w,) * n
@@ -1009,8 +1011,13 @@ class Autopilot:
     def _attitude_check(self, state: FlightState) -> bool:
         """PX4's attitude failure check (FD_FAIL_R/P, see :mod:`autopilot.attitude_fd`); True
         when it locked the vehicle down (disarmed) on this step."""
-        roll, pitch, _ = euler_of(state.quat_wxyz)
-        fs = self.attitude_fd.update(state.time_us, roll, pitch, self.commander.in_air, self.spin is not None)
+        in_air = self.commander.in_air
+        suspended = self.spin is not None
+        if in_air and not suspended:
+            roll, pitch, _ = euler_of(state.quat_wxyz)
+        else:  # (not checked on the ground nor while a spinning controller flies: no angles needed)
+            roll = pitch = 0.0
+        fs = self.attitude_fd.update(state.time_us, roll, pitch, in_air, suspended)
         self.attitude_failure = fs.failed
         if not fs.new:
             return False
@@ -1049,9 +1056,7 @@ class Autopilot:
             return
         # (read from the detector: the FaultStatus record is built only for a new detection)
         failed = det.failed
-        self.effectiveness = tuple(
-            [max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(lams, failed, strict=True)]
-        )
+        self.effectiveness = tuple([max(0.0, min(1.0, lam)) if f else 1.0 for lam, f in zip(lams, failed, strict=True)])
         if det.newly:
             fs = self.fault_status
             assert fs is not None
@@ -1061,8 +1066,7 @@ class Autopilot:
             # a loss first seen as partial whose estimate keeps falling: hand over to the spin controller
             lam_min = float(self.params.get("FTC_SPIN_LAM"))
             if any(
-                f and (lam < lam_min or c)
-                for f, lam, c in zip(failed, self.effectiveness, det.complete, strict=True)
+                f and (lam < lam_min or c) for f, lam, c in zip(failed, self.effectiveness, det.complete, strict=True)
             ):
                 self._switch_to_spin()
 

@@ -27,6 +27,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
+from autopilot.jit_entry import entry
 from ftc_common.messages import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, ImuFrame
 from ftc_common.vehicle import GRAVITY_M_S2
 
@@ -268,6 +269,9 @@ class AttitudeEstimator:
     """Quaternion complementary filter; body FRD -> world NED (state, gains and the frame
     kernel's outputs in one flat workspace, layout ``_A*``)."""
 
+    # the frame kernel's compiled specialisation, looked up at the first step (autopilot.jit_entry)
+    _step_fn: Callable[..., None] | None = None
+
     def __init__(self, gains: AttitudeGains) -> None:
         self._aw = np.zeros(_A_SIZE)
         self._kw = np.zeros(_W_SIZE)  # scratch position workspace: the kinematic acceleration of :meth:`update`
@@ -399,7 +403,12 @@ class AttitudeEstimator:
                 pos._matrices(dt)
                 flags |= _F_PREDICT
         aw = self._aw
-        _estimate_step(aw, dt, gyro, accel, mag, flags, f_frd if f_frd is not None else _ZERO3, w)
+        fn = self._step_fn
+        if fn is None:
+            # the kernel's float specialisation, called without the dispatcher (autopilot.jit_entry;
+            # its unboxing converts integer inputs)
+            fn = self._step_fn = entry(_estimate_step, aw, 0.0, _ZERO3, _ZERO3, _ZERO3, 0, _ZERO3, w)
+        fn(aw, dt, gyro, accel, mag, flags, f_frd if f_frd is not None else _ZERO3, w)
         r = aw.tolist()
         self._q = (r[0], r[1], r[2], r[3])
         if learn:

@@ -71,7 +71,7 @@ only does the debounce and packs :class:`FaultStatus` (about 4 us per update in 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numba
@@ -79,6 +79,7 @@ import numpy as np
 import numpy.typing as npt
 
 from autopilot.control_types import Vec3
+from autopilot.jit_entry import entry
 from ftc_common.vehicle import VehicleParams, effectiveness_matrix
 
 Array = npt.NDArray[np.float64]
@@ -682,6 +683,9 @@ class RotorFaultDetector:
     """Online rotor fault detection, isolation and effectiveness estimation (see the module
     docstring). ``update`` at every IMU sample (250 Hz)."""
 
+    # the kernel's compiled specialisation, looked up at the first step (autopilot.jit_entry)
+    _kernel_fn: Callable[..., int] | None = None
+
     def __init__(self, model: VehicleParams, config: FdiConfig) -> None:
         self._m = model
         self._cfg = config
@@ -732,12 +736,13 @@ class RotorFaultDetector:
         self._no_times: tuple[int | None, ...] = (None,) * n
         self.reset()
 
-    _VIEWS = ("_w_model", "_cmd", "_S", "_E", "_spins", "_prm", "_failed_arr", "_SP", "_pairs", "_partner")
+    _VIEWS = ("_w_model", "_cmd", "_S", "_E", "_spins", "_prm", "_failed_arr", "_SP", "_pairs", "_partner", "_lam_row")
 
     def _make_views(self) -> None:
         n, n_pairs = self._n, self._n_pairs
         views = _wf_views_py(self._wf, n, n_pairs)
         self._w_model, self._cmd, self._S, self._E, self._spins, self._prm, self._failed_arr, self._SP = views
+        self._lam_row = self._S[_LAM]  # the estimates (a view)
         self._pairs = self._wi[: 2 * n_pairs].reshape(n_pairs, 2)
         self._partner = self._wi[2 * n_pairs :]
 
@@ -834,7 +839,15 @@ class RotorFaultDetector:
                 pg = (0.0, 0.0, 0.0)
             n_failed = self._n_failed
             thr = cfg.fail_threshold if n_failed == 0 else cfg.second_fail_threshold
-            code = _fdi_kernel(
+            fn = self._kernel_fn
+            if fn is None:
+                # the kernel's specialisation for these types, called without the dispatcher
+                # (autopilot.jit_entry; its unboxing converts integer inputs to the floats)
+                fn = self._kernel_fn = entry(
+                    _fdi_kernel, self._wf, self._wi, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, 0.0, 0.0,
+                    0.0, 0.0,
+                )  # fmt: skip
+            code = fn(
                 self._wf, self._wi, self._n, self._n_pairs, dt_us * 1e-6, gx, gy, gz, pg[0], pg[1], pg[2], az,
                 estimate, thr, self._min_ev2, cfg.min_fit_frac, cfg.isolation_ratio,
             )  # fmt: skip
@@ -871,17 +884,19 @@ class RotorFaultDetector:
         if dt_us > 0 or prev_t is None:
             self._prev_time_us = time_us
             self._prev_gyro = (gx, gy, gz) if finite else None
-            cmd = self._cmd
             lo = self._w_min if armed_in_air else 0.0
             hi = self._w_max
-            m = len(speed_cmd_rad_s)
-            for i in range(self._n):
-                c = float(speed_cmd_rad_s[i]) if i < m else 0.0
-                cmd[i] = (lo if c < lo else hi if c > hi else c) if c == c else lo
+            n = self._n
+            if len(speed_cmd_rad_s) >= n:
+                cs = [float(c) for c in speed_cmd_rad_s[:n]]
+            else:
+                cs = [float(c) for c in speed_cmd_rad_s] + [0.0] * (n - len(speed_cmd_rad_s))
+            # the commands clamped into the motor model's range (NaN: the lower limit), at once
+            self._cmd[:] = [(lo if c < lo else hi if c > hi else c) if c == c else lo for c in cs]
             if prev_t is None:
                 # first sample: assume the motors are at the command (restart in flight)
-                self._w_model[:] = cmd
-        self.lam = lam = tuple(self._S[_LAM].tolist())
+                self._w_model[:] = self._cmd
+        self.lam = lam = tuple(self._lam_row.tolist())
         self.newly = newly
         self._step_time_us = time_us
         self._active = active

@@ -29,7 +29,7 @@ Times: ``FlightState.time_us`` [us], ``dt_s`` [s]. Frames: NED world, FRD body.
 from __future__ import annotations
 
 import math
-from collections.abc import Generator, MutableMapping
+from collections.abc import Callable, Generator, MutableMapping
 from dataclasses import dataclass, field
 
 import numba
@@ -48,6 +48,7 @@ from autopilot.ftc.relaxed_hover import (
     relaxed_hover_equilibrium,
 )
 from autopilot.ftc.spinup_plan import PlannerConfig, SpinupPlan, SpinupPlanner, hover_forces, plan_state, switch_state
+from autopilot.jit_entry import entry
 from ftc_common.rotation import quat_to_dcm, quat_to_euler
 from ftc_common.smallmath import clip
 from ftc_common.vehicle import GRAVITY_M_S2, VehicleParams
@@ -69,6 +70,10 @@ _BUILT: dict[
 def _floats3(v: Vec3) -> Vec3:
     """As floats (a tuple with an int would compile another kernel variant)."""
     return (float(v[0]), float(v[1]), float(v[2]))
+
+
+# what _frame_step returns: (d_x, d_y, d_z, axis_error_deg, nu_x, nu_y, f_sum_des, landed, active, slow)
+_FrameOut = tuple[float, float, float, float, float, float, float, bool, int, bool]
 
 
 # ---- per-frame kernels (numba) ---------------------------------------------------------------
@@ -531,7 +536,7 @@ class SpinController:
         self.linear_model = lin
         self.controlled = lin.controlled
         m = len(self.controlled)
-        self._r_in_state = config.include_r_state
+        self._r_in_state = bool(config.include_r_state)
         f_bar = np.array(eq.forces_n)[list(self.controlled)]
         self._f_bar = f_bar
         self._u_min = np.full(m, model.rotor_force_min_n) - f_bar
@@ -602,6 +607,13 @@ class SpinController:
         self._sched_arr = np.array(self._sched, dtype=float)
         self._ctrl_idx = np.array(self.controlled, dtype=np.int64)
         self._failed_idx = np.array(self.failed, dtype=np.int64)
+        # the rotors' thrust coefficient and speed limits as floats (the command kernel's arguments)
+        self._b = float(model.thrust_coeff_n_s2)
+        self._w_min = float(model.rotor_speed_min_rad_s)
+        self._w_max = float(model.rotor_speed_max_rad_s)
+        # the frame kernels' compiled specialisations, looked up at the first frame (jit_entry)
+        self._frame_fn: Callable[..., _FrameOut] | None = None
+        self._command_fn: Callable[..., tuple[bool, bool, float, bool]] | None = None
         self._forces = np.zeros(model.n_rotors)
         self._speeds = np.zeros(model.n_rotors)
         self._sp_last: PositionSetpoint | None = None
@@ -732,14 +744,18 @@ class SpinController:
         omega = _floats3(state.omega_frd_rad_s)
         q = state.quat_wxyz
         mpc0 = self._mpcs[0]
-        d0, d1, d2, err_deg, nu0, nu1, f_sum_des, landed, active, slow = _frame_step(
+        fargs = (
             self._par, self._ws, self._int_pos, self._f_hat, self._f_bar, self._n_bar, self._omega_bar,
             self._sched_arr, self._x_prev, self._x_aug, self._R,
             (float(q[0]), float(q[1]), float(q[2]), float(q[3])), omega, _floats3(state.pos_ned_m),
-            _floats3(state.vel_ned_m_s), sp_pos, sp_vel, bool(sp.landing), dt, self._tilt_scale, a_h_max,
-            not flying, self._r_in_state, not flying, self._lims, self._u_prev, mpc0._n_pts, mpc0._y_lo,
-            mpc0._y_hi, self._lo, self._hi,
+            _floats3(state.vel_ned_m_s), sp_pos, sp_vel, bool(sp.landing), dt, float(self._tilt_scale),
+            float(a_h_max), not flying, self._r_in_state, not flying, self._lims, self._u_prev, mpc0._n_pts,
+            mpc0._y_lo, mpc0._y_hi, self._lo, self._hi,
         )  # fmt: skip
+        frame_fn = self._frame_fn
+        if frame_fn is None:  # the kernel's specialisation, called without the dispatcher (jit_entry)
+            frame_fn = self._frame_fn = entry(_frame_step, *fargs)
+        d0, d1, d2, err_deg, nu0, nu1, f_sum_des, landed, active, slow = frame_fn(*fargs)
         d = (d0, d1, d2)
         if landed:
             return self._landed_output(d)
@@ -770,12 +786,15 @@ class SpinController:
         du = self._l0 @ eta
         args = (
             self._u_prev, lims, slow, self._f_bar, self._f_hat, alpha, self._ctrl_idx, self._failed_idx,
-            v.thrust_coeff_n_s2, v.rotor_speed_min_rad_s, v.rotor_speed_max_rad_s, self._forces, self._speeds,
+            self._b, self._w_min, self._w_max, self._forces, self._speeds,
         )  # fmt: skip
-        done, viol, excess, viol_w = _command_step(du, eta, *args)
+        command_fn = self._command_fn
+        if command_fn is None:
+            command_fn = self._command_fn = entry(_command_step, du, eta, *args)
+        done, viol, excess, viol_w = command_fn(du, eta, *args)
         if not done:  # the solver gave a non-finite eta: the move of eta = 0
             eta = np.zeros(mpc.n_eta)
-            done, viol, excess, viol_w = _command_step(self._l0 @ eta, eta, *args)
+            done, viol, excess, viol_w = command_fn(self._l0 @ eta, eta, *args)
         return self._output(d, solve_s, status, viol or viol_w, err_deg, excess, f_sum_des)
 
     def _plan_key(self) -> tuple[object, ...]:
