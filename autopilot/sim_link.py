@@ -325,29 +325,48 @@ class SimLink:
             )
         self._latest = raw
 
+    def _hot(self, mid: int, v: Sequence[Any]) -> None:
+        """One hot message's values: a HIL_SENSOR closes the pending frame, the others join it."""
+        p = self._pending
+        if mid == MSG_HIL_SENSOR:
+            self.held = False
+            esc, p.esc = p.esc, []
+            self._complete((v, p.gps, p.truth, p.battery, esc))
+            p.gps = p.truth = p.battery = None  # the next frame's pending data
+            self.stats.frames += 1
+        elif mid == MSG_HIL_STATE_QUATERNION:
+            p.truth = v
+        elif mid == MSG_HIL_GPS:
+            p.gps = v
+        elif mid == MSG_ID_ESC_STATUS:
+            p.esc.append(v)
+        else:
+            self.stats.rx_unexpected += 1
+
     def _take(self, data: bytes) -> None:
         """Handle one datagram: its messages update the pending frame; a HIL_SENSOR closes it."""
         mav = self.mav
-        u = None if mav.buf_len() else self.codec.unpack(data)
-        msgs: Sequence[Any]
-        if u is not None:  # exactly one good hot packet (the usual lockstep frame: HIL_SENSOR)
+        hot = None if mav.buf_len() else self.codec.unpack_datagram(data)
+        if hot is not None:  # whole good hot packets (the usual lockstep frame), unpacked in place
             mav.total_bytes_received += len(data)  # (the counters decode_datagram keeps)
-            mav.total_packets_received += 1
-            msgs = (u,)
-        else:
-            try:
-                msgs = decode_datagram(mav, data, self.codec)
-            except Exception:  # (robust parsing should not raise; never let a datagram stop us)
-                msgs = ()
-            # one datagram = whole packets (as the simulator's server reads ours): a partial
-            # remainder is dropped, so that it cannot swallow the next datagram's frame
-            mav.buf = bytearray()
-            mav.buf_index = 0
-            mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-            if not msgs:  # garbage, a partial packet: counted
-                if data:
-                    self.stats.rx_bad += 1
-                return
+            mav.total_packets_received += len(hot)
+            for u in hot:
+                self._hot(u.msgid, u.values)
+            return
+        msgs: Sequence[Any]
+        try:
+            msgs = decode_datagram(mav, data, self.codec)
+        except Exception:  # (robust parsing should not raise; never let a datagram stop us)
+            msgs = ()
+        # one datagram = whole packets (as the simulator's server reads ours): a partial
+        # remainder is dropped, so that it cannot swallow the next datagram's frame
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        if not msgs:  # garbage, a partial packet: counted
+            if data:
+                self.stats.rx_bad += 1
+            return
         p = self._pending
         for m in msgs:
             mid = m.get_msgId()
@@ -356,21 +375,7 @@ class SimLink:
                 continue
             if mid in self.codec.layouts:
                 # a hot message: its values (fast codec; pymavlink's object on a signing link)
-                v = m.values if type(m) is Unpacked else message_values(m)
-                if mid == MSG_HIL_SENSOR:
-                    self.held = False
-                    esc, p.esc = p.esc, []
-                    self._complete((v, p.gps, p.truth, p.battery, esc))
-                    p.gps = p.truth = p.battery = None  # the next frame's pending data
-                    self.stats.frames += 1
-                elif mid == MSG_HIL_GPS:
-                    p.gps = v
-                elif mid == MSG_HIL_STATE_QUATERNION:
-                    p.truth = v
-                elif mid == MSG_ID_ESC_STATUS:
-                    p.esc.append(v)
-                else:
-                    self.stats.rx_unexpected += 1
+                self._hot(mid, m.values if type(m) is Unpacked else message_values(m))
                 continue
             assert not isinstance(m, Unpacked)
             if mid == MSG_BATTERY_STATUS:

@@ -85,6 +85,7 @@ class RunResult:
     ap_compute_p50_us: float | None
     load: float
     profiles: dict[str, Counter[str]]
+    stage_us: dict[str, float]  # --stages: the autopilot loop's thread CPU per frame and stage [us]
 
 
 def proc_cpu_s(pid: int) -> float:
@@ -168,7 +169,14 @@ def group_of(frame: str) -> str:
 
 
 def one_run(
-    code: Path, vehicle: str, seconds: float, settle_s: float, truth_hz: float, profile: bool, cprofile: Path | None
+    code: Path,
+    vehicle: str,
+    seconds: float,
+    settle_s: float,
+    truth_hz: float,
+    profile: bool,
+    cprofile: Path | None,
+    stages: bool = False,
 ) -> RunResult:
     g, a, s = free_udp_port(), free_udp_port(), free_udp_port()
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -182,7 +190,8 @@ def one_run(
         ap = spawn(
             [sys.executable, *prof_argv, "-m", "autopilot", "--vehicle", vehicle, "--sim-port", str(s),
              "--gcs-port", str(g), "--api-port", str(a), "--speed", "0", "--quiet",
-             "--params", str(tmp / "params.json"), "--log-dir", str(tmp / "ulog"), "--summary-out", str(summary)],
+             "--params", str(tmp / "params.json"), "--log-dir", str(tmp / "ulog"), "--summary-out", str(summary),
+             *(["--profile-frames", str(tmp / "frames.json")] if stages else [])],
             code, tmp, tmp / "autopilot.log",
         )  # fmt: skip
         gcs = Gcs(g)
@@ -241,6 +250,7 @@ def one_run(
             stop(sim)
         if len(att) < 2:
             raise RuntimeError(f"fewer than two ATTITUDE messages in {seconds} s")
+        stage_us = read_stages(tmp / "frames.json.csv", att[0][0], att[-1][0]) if stages else {}
         sim_s = att[-1][0] - att[0][0]
         wall_s = att[-1][1] - att[0][1]
         rtf_st = float("nan")
@@ -266,6 +276,7 @@ def one_run(
             ap_compute_p50_us=p50,
             load=load,
             profiles=profiles,
+            stage_us=stage_us,
         )
 
 
@@ -360,6 +371,42 @@ def links_rows(code: Path, frames: int) -> dict[str, float]:
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
+def read_stages(csv_path: Path, t0_s: float, t1_s: float) -> dict[str, float]:
+    """Mean thread CPU per frame [us] of each stage of the autopilot's loop (its
+    ``--profile-frames`` records) over the frames of simulated time ``t0_s`` to ``t1_s``."""
+    if not csv_path.exists():
+        return {}
+    lines = csv_path.read_text().splitlines()
+    head = lines[0].split(",")
+    cols = [(i, h[: -len("_cpu_ms")]) for i, h in enumerate(head) if h.endswith("_cpu_ms") and h != "kernel_cpu_ms"]
+    sums = dict.fromkeys([name for _, name in cols] + ["kernel", "wait_wall"], 0.0)
+    w_col = head.index("wait_wall_ms")
+    k_col = head.index("kernel_cpu_ms")
+    n = 0
+    for line in lines[1:]:
+        v = line.split(",")
+        if not t0_s <= float(v[0]) <= t1_s:
+            continue
+        n += 1
+        for i, name in cols:
+            sums[name] += float(v[i])
+        sums["kernel"] += float(v[k_col])
+        sums["wait_wall"] += float(v[w_col])
+    return {k: s / max(1, n) * 1e3 for k, s in sums.items()}
+
+
+def print_stages(stage_us: dict[str, float]) -> None:
+    total = sum(v for k, v in stage_us.items() if k not in ("kernel", "wait_wall"))
+    print(
+        f"  autopilot loop, thread CPU per frame by stage (--profile-frames; the timers add ~2 us a stage): "
+        f"{total:.1f} us, of it in the kernel {stage_us.get('kernel', 0.0):.1f} us; waiting for the frame "
+        f"(wall) {stage_us.get('wait_wall', 0.0):.1f} us"
+    )
+    for k, v in stage_us.items():
+        if k not in ("kernel", "wait_wall"):
+            print(f"    {k:<12} {v:7.1f} us")
+
+
 def print_profile(name: str, prof: Counter[str], top: int) -> None:
     total = sum(prof.values())
     if total == 0:
@@ -415,6 +462,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--code", type=Path, action="append", default=[], help="code tree to run (repeatable)")
     ap.add_argument("--truth-hz", type=float, default=0.0, help="also HIL_STATE_QUATERNION to the GCS at this rate")
     ap.add_argument("--profile", action="store_true", help="py-spy profile of both processes")
+    ap.add_argument(
+        "--stages",
+        action="store_true",
+        help="run the autopilot with --profile-frames and print its loop's CPU per frame by stage (the timers "
+        "slow it: its RTF is then not the speed)",
+    )
     ap.add_argument("--links", type=int, default=0, metavar="N", help="first the in-process edge costs over N frames")
     ap.add_argument("--links-only", action="store_true", help="with --links: not the processes over UDP")
     ap.add_argument("--top", type=int, default=20)
@@ -458,7 +511,9 @@ def main(argv: list[str] | None = None) -> int:
     results: list[RunResult] = []
     for _ in range(args.rounds):
         for code in codes:
-            r = one_run(code, args.vehicle, args.seconds, args.settle, args.truth_hz, args.profile, args.cprofile)
+            r = one_run(
+                code, args.vehicle, args.seconds, args.settle, args.truth_hz, args.profile, args.cprofile, args.stages
+            )
             results.append(r)
             c = r.cpu_us
             p50 = f"{r.ap_compute_p50_us:.0f} us" if r.ap_compute_p50_us is not None else "-"
@@ -468,6 +523,8 @@ def main(argv: list[str] | None = None) -> int:
                 f" {r.load:>5.1f}",
                 flush=True,
             )
+            if r.stage_us:
+                print_stages(r.stage_us)
             for name, prof in r.profiles.items():
                 print_profile(f"{name} ({str(code)[-28:]})", prof, args.top)
             if args.cprofile is not None:

@@ -50,6 +50,10 @@ def _crc_function() -> Callable[[bytes | bytearray], int]:
 
 
 x25 = _crc_function()
+# the CRC as one call (fastcrc's C function where pymavlink uses it)
+_crc16: Callable[[bytes | bytearray], int] = (
+    x25 if mavcrc.mcrf4xx is None else mavcrc.mcrf4xx  # (its initial value is 0xFFFF)
+)
 
 
 def field_slices(cls: type[mavlink2.MAVLink_message]) -> dict[str, slice]:
@@ -141,7 +145,7 @@ def _frame(payload: bytes, seq: int, mav: mavlink2.MAVLink, id_low: int, id_high
     ``MAVLink_message._pack``), from ``mav``'s system and component, with sequence number ``seq``."""
     payload = payload.rstrip(b"\x00") or payload[:1]
     body = _HEADER.pack(MAGIC_V2, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent, id_low, id_high) + payload
-    return body + _CRC.pack(x25(body[1:] + crc_extra))
+    return body + _CRC.pack(_crc16(body[1:] + crc_extra))
 
 
 class _ObjectLayout:
@@ -268,6 +272,40 @@ class MessageCodec:
         mav.seq = (seq + 1) % 256
         return _frame(lay.packer.pack(*lay.to_wire(values)), seq, mav, lay.id_low, lay.id_high, lay.crc_extra)
 
+    def unpack_datagram(self, data: bytes | bytearray) -> list[Unpacked] | None:
+        """Every message of the datagram ``data`` when it is exactly a run of whole unsigned
+        MAVLink 2 packets of this codec's types, each with a good CRC (the usual lockstep frame:
+        HIL_STATE_QUATERNION, HIL_GPS, ESC_STATUS, HIL_SENSOR in one datagram), unpacked in place;
+        None when any packet is not (then pymavlink decodes the whole datagram, counting and
+        dropping what is bad: :func:`ftc_common.mavframe.decode_datagram`). The same messages as
+        :meth:`unpack` gives for each packet."""
+        n = len(data)
+        if n == 0 or self.mav.signing.secret_key is not None:
+            return None
+        layouts = self.layouts
+        crc = _crc16
+        out: list[Unpacked] = []
+        i = 0
+        while i < n:
+            if n - i < HEADER_LEN + CRC_LEN or data[i] != MAGIC_V2 or data[i + 2] != 0:
+                return None
+            mlen = data[i + 1]
+            end = i + HEADER_LEN + mlen + CRC_LEN
+            if end > n:
+                return None
+            lay = layouts.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+            if lay is None or crc(data[i + 1 : end - 2] + lay.crc_extra) != data[end - 2] | data[end - 1] << 8:
+                return None
+            packer = lay.packer
+            size = packer.size
+            if mlen >= size:
+                values = packer.unpack_from(data, i + HEADER_LEN)
+            else:  # trailing zeros stripped by the sender: zero-extended
+                values = packer.unpack(bytes(data[i + HEADER_LEN : end - 2]) + bytes(size - mlen))
+            out.append(Unpacked(lay.msgid, lay.from_wire(values), data[i + 4], data[i + 5], data[i + 6]))
+            i = end
+        return out
+
     def unpack(self, pkt: bytes | bytearray) -> Unpacked | None:
         """The message in the whole packet ``pkt``, or None when pymavlink has to decode it
         (another type, MAVLink 1, signed or on a signing link, a bad length or CRC)."""
@@ -279,7 +317,7 @@ class MessageCodec:
         mlen = pkt[1]
         if len(pkt) != HEADER_LEN + mlen + CRC_LEN:
             return None
-        if x25(pkt[1:-2] + lay.crc_extra) != pkt[-2] | pkt[-1] << 8:  # header and payload, then the CRC extra
+        if _crc16(pkt[1:-2] + lay.crc_extra) != pkt[-2] | pkt[-1] << 8:  # header and payload, then the CRC extra
             return None
         packer = lay.packer
         size = packer.size
