@@ -162,3 +162,41 @@ def test_sequence_wraps_and_short_payloads_are_zero_extended() -> None:
     assert pkt[1] == 1  # an all-zero payload keeps one byte, as pymavlink's
     u = MessageCodec(mavlink2.MAVLink(None), CLASSES).unpack(pkt)
     assert u is not None and u.values == zeros
+
+
+@many
+@given(st.lists(message(), min_size=1, max_size=5), ids, st.integers(0, 10_000), st.integers(0, 255))
+def test_a_datagram_of_hot_packets_unpacks_as_packet_by_packet_and_a_bad_one_goes_to_pymavlink(
+    msgs: list[tuple[Any, tuple[Any, ...]]], seq: int, where: int, flip: int
+) -> None:
+    """``unpack_datagram``: a datagram of whole hot packets (pymavlink's bytes) gives what
+    ``decode_datagram`` gives packet by packet; one corrupted byte anywhere and it declines
+    (None) unless the packets still decode cleanly, so pymavlink counts and drops the bad part."""
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=51)
+    tx.seq = seq
+    data = b"".join(bytes(message_from_values(cls, v).pack(tx)) for cls, v in msgs)
+    rx = mavlink2.MAVLink(None)
+    rx.robust_parsing = True
+    codec = MessageCodec(rx, CLASSES)
+    got = codec.unpack_datagram(data)
+    ref_rx = mavlink2.MAVLink(None)
+    ref_rx.robust_parsing = True
+    ref = decode_datagram(ref_rx, data, MessageCodec(mavlink2.MAVLink(None), CLASSES))
+    assert got is not None and len(got) == len(ref) == len(msgs)
+    for u, r in zip(got, ref, strict=True):
+        assert isinstance(r, Unpacked)
+        assert (u.msgid, u.seq, u.src_system, u.src_component) == (r.msgid, r.seq, r.src_system, r.src_component)
+        assert _same(u.values, r.values)
+    bad = bytearray(data)
+    bad[where % len(bad)] ^= flip
+    got_bad = codec.unpack_datagram(bytes(bad))
+    bad_rx = mavlink2.MAVLink(None)
+    bad_rx.robust_parsing = True
+    ref_bad = decode_datagram(bad_rx, bytes(bad), MessageCodec(mavlink2.MAVLink(None), CLASSES))
+    if got_bad is not None:  # accepted only when every packet is still a clean hot packet
+        assert [u.msgid for u in got_bad] == [m.get_msgId() for m in ref_bad]
+        assert all(isinstance(m, Unpacked) for m in ref_bad)
+    assert codec.unpack_datagram(b"") is None
+    assert codec.unpack_datagram(data + b"\x00") is None  # a stray byte: pymavlink's parser reports it
+    rx.signing.secret_key = bytes(32)  # a signing link: everything goes through pymavlink's checks
+    assert codec.unpack_datagram(data) is None
