@@ -260,7 +260,7 @@ class AutopilotProcess:
             remote=("127.0.0.1", args.gcs_port),
             bind=("0.0.0.0", args.gcs_bind),
             speed_factor=args.speed,
-            tap=self._tap,
+            tap=self._tap if self.tlog is not None else None,  # (without a tlog no packet is copied for it)
             signing=self.signing,
             link_id=0,
             mission=self.core.commander.nav,

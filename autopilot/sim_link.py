@@ -247,7 +247,9 @@ class SimLink:
         v[c : c + n] = cmd.controls[:n]
         v[_A_TIME] = cmd.time_us
         v[_A_MODE] = (1 | 128) if cmd.armed else 0
-        buf = self.codec.encode(MSG_HIL_ACTUATOR_CONTROLS, v)
+        codec = self.codec
+        pack = codec.pack if codec.can_pack() else codec.encode  # (a signing link: pymavlink packs)
+        buf = pack(MSG_HIL_ACTUATOR_CONTROLS, v)
         try:
             self.sock.sendto(buf, self.addr)
             self.stats.tx_packets += 1

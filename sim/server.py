@@ -220,6 +220,12 @@ class SimServer:
             self.ctl_sock.setblocking(False)
             self.control_port = self.ctl_sock.getsockname()[1]
         self._socks = [self.sock] if self.ctl_sock is None else [self.sock, self.ctl_sock]  # what poll() waits on
+        # the lockstep wait for the frame's answer: an epoll set registered once (cheaper per wait
+        # than select()'s lists; its millisecond timeout is fine there, see poll())
+        self._answer_wait = select.epoll()
+        for sk in self._socks:
+            self._answer_wait.register(sk.fileno(), select.EPOLLIN)
+        self._n_rotors = sim.vehicle.n_rotors
 
     # ---- control --------------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -231,6 +237,7 @@ class SimServer:
         return self._stop_reason
 
     def close(self) -> None:
+        self._answer_wait.close()
         self.sock.close()
         if self.ctl_sock is not None:
             self.ctl_sock.close()
@@ -497,13 +504,16 @@ class SimServer:
             self.stats.ignored_actuator += 1
 
     def _command(self, v: Sequence[Any]) -> ActuatorCommand:
-        """The command in HIL_ACTUATOR_CONTROLS values (flat, fieldnames order)."""
-        n = self.sim.vehicle.n_rotors
-        return ActuatorCommand(
-            int(v[_ACT_TIME]),
-            tuple(map(float, v[_ACT_CONTROLS : _ACT_CONTROLS + n])),
-            bool(v[_ACT_MODE] & MAV_MODE_FLAG_SAFETY_ARMED),
-        )
+        """The command in HIL_ACTUATOR_CONTROLS values (flat, fieldnames order): the same record
+        as ``ActuatorCommand(...)``, made without the frozen ``__init__``'s ``object.__setattr__``
+        calls (one per frame)."""
+        n = self._n_rotors
+        cmd = object.__new__(ActuatorCommand)
+        d = cmd.__dict__
+        d["time_us"] = int(v[_ACT_TIME])
+        d["controls"] = tuple(map(float, v[_ACT_CONTROLS : _ACT_CONTROLS + n]))
+        d["armed"] = bool(v[_ACT_MODE] & MAV_MODE_FLAG_SAFETY_ARMED)
+        return cmd
 
     def poll(self, timeout_s: float, answer: bool = False) -> None:
         """Wait up to ``timeout_s`` for datagrams and handle those queued (at most 256). With
@@ -511,22 +521,36 @@ class SimServer:
         brought the awaited HIL_ACTUATOR_CONTROLS: the usual frame then takes one ``recvfrom``,
         not a second one that finds the socket empty; what came after it is read by the next
         poll, before the next frame's answer."""
-        # (select(), not epoll: its timeout has microsecond resolution, epoll's whole
-        # milliseconds, and the free-running and paced loops wait to the frame's due time)
-        try:
-            r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
-        except (InterruptedError, ValueError):
-            return
-        if not r:
-            return
-        if self.ctl_sock is not None and self.ctl_sock in r:
+        # (select(), not epoll, except for the answer: its timeout has microsecond resolution,
+        # epoll's whole milliseconds, and the free-running and paced loops wait to the frame's due
+        # time; the lockstep answer is awaited with the resend timer only)
+        if answer and self.lockstep:
+            try:
+                events = self._answer_wait.poll(max(0.0, timeout_s))
+            except (InterruptedError, OSError):
+                return
+            if not events:
+                return
+            ctl = self.ctl_sock is not None and any(fd != self.sock.fileno() for fd, _ in events)
+            sim_ready = len(events) > 1 or not ctl
+        else:
+            try:
+                r, _, _ = select.select(self._socks, [], [], max(0.0, timeout_s))
+            except (InterruptedError, ValueError):
+                return
+            if not r:
+                return
+            ctl = self.ctl_sock is not None and self.ctl_sock in r
+            sim_ready = self.sock in r
+        if ctl:
+            assert self.ctl_sock is not None
             for _ in range(64):
                 try:
                     data, addr = self.ctl_sock.recvfrom(4096)
                 except OSError:
                     break
                 self._on_control(data, addr)
-            if self.sock not in r:
+            if not sim_ready:
                 return
         recv = self.sock.recvfrom
         for _ in range(256):
@@ -549,7 +573,10 @@ class SimServer:
         if u is not None and not mav.buf_len():
             mav.total_bytes_received += len(data)
             mav.total_packets_received += 1
-            self._handle(u, addr)
+            if u.msgid == ID_HIL_ACTUATOR_CONTROLS:  # (what _handle does with it; _set_peer notes the time)
+                self._on_actuators(self._command(u.values), addr)
+            elif addr == self.peer:  # (the other hot messages are the simulator's own: ignored)
+                self._peer_rx_wall = self.clock()
             return
         for m in self._parse(data):
             self._handle(m, addr)
