@@ -1254,15 +1254,10 @@ class GcsLink:
                 return
             self._unver_tokens = left - len(buf)
         peer.seq = (peer.seq + 1) % 256
-        if tap:
+        if tap and self.tap is not None:
             self._tap(buf)
         if batch is not None:
-            if batch.size + len(buf) > MAX_DATAGRAM_BYTES and batch.parts:
-                self._flush(peer, batch)
-            if not batch.parts:
-                batch.since = self._clock()
-            batch.parts.append(buf)
-            batch.size += len(buf)
+            self._batch_add(peer, batch, buf)
             return
         pending = peer.out
         if pending.parts:  # telemetry waiting for this peer goes first, in the same datagram
@@ -1278,6 +1273,15 @@ class GcsLink:
             self._counts["tx"] += 1
         except OSError:
             self._counts["tx_errors"] += 1
+
+    def _batch_add(self, peer: _Peer, batch: _Batch, buf: bytes) -> None:
+        """Add a packet to ``peer``'s ``batch`` (sent first if the packet would not fit)."""
+        if batch.size + len(buf) > MAX_DATAGRAM_BYTES and batch.parts:
+            self._flush(peer, batch)
+        if not batch.parts:
+            batch.since = self._clock()
+        batch.parts.append(buf)
+        batch.size += len(buf)
 
     def flush_deadline(self) -> float:
         """The wall time [s, the link's monotonic clock] at which the oldest telemetry waiting

@@ -8,6 +8,7 @@ in :mod:`ftc_common.esc_messages` (the simulator sends ESC_STATUS too) and are r
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -114,8 +115,13 @@ def _u16(x: float, scale: float = 1.0, invalid: int = UINT16_MAX) -> int:
     return min(UINT16_MAX, int(round(v)))
 
 
+@functools.lru_cache(maxsize=1024)
 def _name(s: str, n: int) -> bytes:
+    """``s`` as at most ``n`` ASCII bytes (cached: the same few names every time)."""
     return s.encode("ascii", errors="replace")[:n]
+
+
+_LAM_CTL_NAMES = tuple(f"LAM{i + 1}_CTL" for i in range(16))  # NAMED_VALUE_FLOAT names per rotor
 
 
 # --- builders --------------------------------------------------------------------------------
@@ -393,7 +399,9 @@ def named_values(snap: VehicleSnapshot) -> list[MavMessage]:
     t = _boot_ms(snap.time_us)
     out: list[MavMessage] = []
     seen: set[bytes] = set()
-    items = [(f"LAM{i + 1}_CTL", v) for i, v in enumerate(snap.rotors.effectiveness_est)]
+    est = snap.rotors.effectiveness_est
+    names = _LAM_CTL_NAMES if len(est) <= len(_LAM_CTL_NAMES) else [f"LAM{i + 1}_CTL" for i in range(len(est))]
+    items = list(zip(names, est, strict=False))  # (the names cover every rotor)
     for k, v in [*items, *snap.extra.items()]:
         name = _name(k, 10)
         if name in seen:

@@ -197,7 +197,6 @@ class MessagePacker:
             return self._learn(m)
         if lay is None:
             return bytes(m.pack(mav))
-        assert isinstance(lay, _ObjectLayout)
         return _frame(lay.payload(m), mav.seq, mav, lay.id_low, lay.id_high, lay.crc_extra)
 
     def _learn(self, m: mavlink2.MAVLink_message) -> bytes:
