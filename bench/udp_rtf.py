@@ -21,7 +21,9 @@ reads everything both clients receive and prints, per run:
 frame of the autopilot process's edge over N hovering frames: the GCS and API links' telemetry
 (``GcsLink.service``, default rates, real UDP sockets to two sinks) beside the cores' frame
 (``InProcessPair.step``), and the simulator link's decode of a frame's datagram (the simulator's own
-encoder, truth at 50 Hz) and the HIL_ACTUATOR_CONTROLS send; per code tree, alternately.
+encoder, HIL_STATE_QUATERNION every frame as ``python -m sim`` sends it) and the HIL_ACTUATOR_CONTROLS
+send, and the simulator server's side of the same frames (its frame's encode and send, its read and
+handling of the answer); per code tree, alternately.
 
 ``--code DIR`` (repeatable): run the processes on the code of each tree in turn (``PYTHONPATH``),
 alternating round by round, so that before / after compare under the same load. ``--profile``:
@@ -326,37 +328,40 @@ for i in range(frames):
                 except BlockingIOError:
                     break
 tx = sum(link.stats.tx for link in links)
-# the simulator link: the simulator's own datagrams (a hover's frames, truth at 50 Hz) decoded
+# the simulator link: the simulator's own datagrams (a hover's frames, the truth every frame as python -m sim) decoded
 sim = Simulator(pair.vehicle, SimConfig(), 1)
-server = SimServer(sim, 0, host="127.0.0.1", truth_period_us=20_000)
+server = SimServer(sim, 0, host="127.0.0.1")
 sl = SimLink("127.0.0.1", server.port)
 server.peer = ("127.0.0.1", sl.sock.getsockname()[1])
 hover = ActuatorCommand(0, (0.55,) * pair.vehicle.n_rotors, True)
-read = send = 0.0
+read = send = s_send = s_read = 0.0
 n = 0
 for i in range(frames):
     fr = sim.sensor_frame()
     hb, truth = server._due_flags(sim.time_us)
-    server.send_frame(fr, hb, truth)
+    server._awaited_us = fr.imu.time_us
+    server._cmd = None
     c0 = clock()
+    server.send_frame(fr, hb, truth)
+    c1 = clock()
     got = sl.read()
     while sl.read() is not None:
         pass
-    c1 = clock()
+    c2 = clock()
     cmd = ActuatorCommand(fr.imu.time_us, hover.controls, True)
     sl.send_actuators(cmd)
-    c2 = clock()
-    read += c1 - c0
-    send += c2 - c1
+    c3 = clock()
+    server.poll(0.0, answer=True)  # the server's read of the answer (loopback: already queued)
+    c4 = clock()
+    s_send += c1 - c0
+    read += c2 - c1
+    send += c3 - c2
+    s_read += c4 - c3
     n += got is not None
-    sim.advance(cmd)
-    while True:
-        try:
-            server.sock.recv(65535)
-        except BlockingIOError:
-            break
+    sim.advance(server._cmd or cmd)
 print(json.dumps({"core_us": core / frames * 1e6, "links_us": svc / frames * 1e6, "msgs_per_frame": tx / frames,
-                  "read_us": read / max(1, n) * 1e6, "send_us": send / frames * 1e6, "frames": n}))
+                  "read_us": read / max(1, n) * 1e6, "send_us": send / frames * 1e6, "frames": n,
+                  "sim_send_us": s_send / frames * 1e6, "sim_read_us": s_read / frames * 1e6}))
 """
 
 
@@ -487,14 +492,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"== the autopilot process's edge in-process, thread CPU us per frame, hovering, {args.links} frames ==")
         print(
             f"{'code':<28} {'cores (pair.step)':>18} {'GCS+API telemetry':>18} {'msgs/frame':>11}"
-            f" {'sim link decode':>16} {'actuator send':>14}"
+            f" {'sim link decode':>16} {'actuator send':>14} {'sim: frame send':>16} {'sim: answer read':>17}"
         )
         for _ in range(args.rounds):
             for code in codes:
                 lr = links_rows(code, args.links)
                 print(
                     f"{str(code)[-28:]:<28} {lr['core_us']:>15.1f} us {lr['links_us']:>15.1f} us"
-                    f" {lr['msgs_per_frame']:>11.2f} {lr['read_us']:>13.1f} us {lr['send_us']:>11.1f} us",
+                    f" {lr['msgs_per_frame']:>11.2f} {lr['read_us']:>13.1f} us {lr['send_us']:>11.1f} us"
+                    f" {lr['sim_send_us']:>13.1f} us {lr['sim_read_us']:>14.1f} us",
                     flush=True,
                 )
         print()
