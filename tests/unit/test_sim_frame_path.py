@@ -7,11 +7,12 @@ from __future__ import annotations
 import copy
 import math
 import os
-from dataclasses import replace
+from dataclasses import FrozenInstanceError, replace
 
 os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
@@ -125,6 +126,11 @@ def test_the_fast_receive_path_gives_what_the_parser_gives() -> None:
         server._awaited_us = 0
         server._receive(pkt, addr)
         assert server._cmd == ActuatorCommand(0, (0.25, 0.5, 0.75, 1.0), True)
+        # the record made without the frozen __init__ is the same record: equal, same hash, frozen
+        assert hash(server._cmd) == hash(ActuatorCommand(0, (0.25, 0.5, 0.75, 1.0), True))
+        assert repr(server._cmd) == repr(ActuatorCommand(0, (0.25, 0.5, 0.75, 1.0), True))
+        with pytest.raises(FrozenInstanceError):
+            server._cmd.armed = False  # type: ignore[misc]
         assert server.mav.total_packets_received == 1 and server.mav.total_bytes_received == len(pkt)
         bad = pkt[:-1] + bytes([pkt[-1] ^ 0xFF])
         server._cmd = None
