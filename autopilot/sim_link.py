@@ -207,6 +207,8 @@ class SimLink:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("0.0.0.0", bind_port))
         self.sock.setblocking(False)
+        self._queued = select.epoll()  # the socket alone: is another datagram queued? (_read)
+        self._queued.register(self.sock.fileno(), select.EPOLLIN)
         self.mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
         self.mav.robust_parsing = True
         self.codec = MessageCodec(self.mav, HOT_MESSAGES)
@@ -284,8 +286,14 @@ class SimLink:
 
     def _read(self, first: bool) -> SimFrame | None:
         recv = self.sock.recv
+        queued = self._queued.poll
         self._latest = None
-        for _ in range(MAX_DATAGRAMS_PER_READ):
+        for k in range(MAX_DATAGRAMS_PER_READ):
+            # after the first datagram, ask epoll whether another one waits: in lockstep none does
+            # (the simulator waits for the answer), and a recv() that finds the socket empty costs
+            # a system call and a raised BlockingIOError
+            if k and not queued(0):
+                break
             try:
                 data = recv(4096)
             except OSError:  # BlockingIOError: nothing queued (or e.g. an ICMP error reported)
@@ -403,6 +411,7 @@ class SimLink:
         return out
 
     def close(self) -> None:
+        self._queued.close()
         self.sock.close()
 
 
