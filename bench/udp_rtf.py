@@ -25,6 +25,12 @@ encoder, HIL_STATE_QUATERNION every frame as ``python -m sim`` sends it) and the
 send, and the simulator server's side of the same frames (its frame's encode and send, its read and
 handling of the answer); per code tree, alternately.
 
+``--micro R``: first the edge's pieces in a hot loop, best of R repeats of 500 calls (thread CPU;
+the least a piece costs, what the load adds left out): the simulator link's decode of a usual
+frame's datagram (HIL_STATE_QUATERNION + HIL_SENSOR) and its ``read_latest`` with the simulator's
+send of that datagram (the system calls included), the HIL_ACTUATOR_CONTROLS encode, the server's
+handling of that answer and its encode of the frame (no socket).
+
 ``--code DIR`` (repeatable): run the processes on the code of each tree in turn (``PYTHONPATH``),
 alternating round by round, so that before / after compare under the same load. ``--profile``:
 sample both processes with py-spy (``pip install '.[profile]'``; 250 Hz, non-blocking, on-CPU
@@ -365,6 +371,88 @@ print(json.dumps({"core_us": core / frames * 1e6, "links_us": svc / frames * 1e6
 """
 
 
+_MICRO_WORKER = r"""
+import json, sys, time, timeit
+from autopilot.sim_link import SimLink
+from ftc_common.messages import ActuatorCommand
+from ftc_common.vehicle import load_vehicle
+from sim.config import SimConfig
+from sim.server import SimServer
+from sim.simulator import Simulator
+
+repeat = int(sys.argv[1])
+veh = load_vehicle("eth")
+sim = Simulator(veh, SimConfig(), 1)
+server = SimServer(sim, 0, host="127.0.0.1")
+sl = SimLink("127.0.0.1", server.port)
+server.peer = ("127.0.0.1", sl.sock.getsockname()[1])
+plain = None  # a usual frame: HIL_STATE_QUATERNION + HIL_SENSOR in one datagram
+for i in range(300):
+    fr = sim.sensor_frame()
+    hb, truth = server._due_flags(sim.time_us)
+    server.send_frame(fr, hb, truth)
+    time.sleep(0.0005)
+    data = sl.sock.recv(4096)
+    if plain is None and i > 10 and fr.gps is None and fr.esc is None and fr.battery is None and not hb:
+        plain = (fr, data)
+    sim.advance(ActuatorCommand(fr.imu.time_us, (0.55,) * veh.n_rotors, True))
+fr, data = plain
+hover = ActuatorCommand(fr.imu.time_us, (0.55,) * veh.n_rotors, True)
+
+
+class NoSocket:  # the encode alone (the sends are the kernel's, measured with the processes)
+    def sendto(self, *a):
+        pass
+
+
+def best(fn, n=500):
+    fn()
+    return min(timeit.repeat(fn, number=n, repeat=repeat, timer=time.thread_time)) / n * 1e6
+
+
+def decode():
+    sl._take(data)
+    return sl._frame(sl._latest)
+
+
+def read():
+    server.send_frame(fr, False, True)
+    return sl.read_latest()
+
+
+out = {"decode": best(decode), "read": best(read)}
+real, sl.sock = sl.sock, NoSocket()
+out["act_encode"] = best(lambda: sl.send_actuators(hover))
+sl.sock = real
+answer = sl.codec.encode(93, sl._act_values)
+addr = server.peer
+
+
+def handle():
+    server._cmd = None
+    server._awaited_us = hover.time_us
+    server._receive(answer, addr)
+
+
+out["answer"] = best(handle)
+real, server.sock = server.sock, NoSocket()
+out["frame_encode"] = best(lambda: server.send_frame(fr, False, True))
+server.sock = real
+print(json.dumps(out))
+"""
+
+
+def micro_rows(code: Path, repeat: int) -> dict[str, float]:
+    """The edge's pieces in a hot loop (see ``--micro``) on the code of ``code``."""
+    env = dict(os.environ, PYTHONPATH=str(code))
+    out = subprocess.run(
+        [sys.executable, "-c", _MICRO_WORKER, str(repeat)], env=env, capture_output=True, text=True, timeout=900
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"micro worker failed on {code}: {out.stderr[-2000:]}")
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
 def links_rows(code: Path, frames: int) -> dict[str, float]:
     """The in-process edge costs (see the module docstring, ``--links``) on the code of ``code``."""
     env = dict(os.environ, PYTHONPATH=str(code))
@@ -474,7 +562,15 @@ def main(argv: list[str] | None = None) -> int:
         "slow it: its RTF is then not the speed)",
     )
     ap.add_argument("--links", type=int, default=0, metavar="N", help="first the in-process edge costs over N frames")
-    ap.add_argument("--links-only", action="store_true", help="with --links: not the processes over UDP")
+    ap.add_argument("--links-only", action="store_true", help="with --links/--micro: not the processes over UDP")
+    ap.add_argument(
+        "--micro",
+        type=int,
+        default=0,
+        metavar="R",
+        help="first the edge's pieces in a hot loop (simulator-link decode and read, answer encode, the server's "
+        "answer handling and frame encode), best of R repeats, thread CPU",
+    )
     ap.add_argument("--top", type=int, default=20)
     ap.add_argument(
         "--cprofile",
@@ -488,6 +584,26 @@ def main(argv: list[str] | None = None) -> int:
     codes = [c.resolve() for c in args.code] or [HERE]
     load = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min)")
+    if args.micro > 0:
+        print(
+            f"== the edge's pieces in a hot loop, thread CPU us per call, best of {args.micro} repeats of 500 "
+            "(a usual frame: HIL_STATE_QUATERNION + HIL_SENSOR) =="
+        )
+        print(
+            f"{'code':<28} {'AP: decode':>11} {'AP: read_latest + sim send':>27} {'AP: answer encode':>18}"
+            f" {'sim: answer handling':>21} {'sim: frame encode':>18}"
+        )
+        for _ in range(args.rounds):
+            for code in codes:
+                mr = micro_rows(code, args.micro)
+                print(
+                    f"{str(code)[-28:]:<28} {mr['decode']:>8.2f} us {mr['read']:>24.2f} us {mr['act_encode']:>15.2f} us"
+                    f" {mr['answer']:>18.2f} us {mr['frame_encode']:>15.2f} us",
+                    flush=True,
+                )
+        print()
+        if args.links_only and args.links <= 0:
+            return 0
     if args.links > 0:
         print(f"== the autopilot process's edge in-process, thread CPU us per frame, hovering, {args.links} frames ==")
         print(
