@@ -21,7 +21,15 @@ reads everything both clients receive and prints, per run:
 frame of the autopilot process's edge over N hovering frames: the GCS and API links' telemetry
 (``GcsLink.service``, default rates, real UDP sockets to two sinks) beside the cores' frame
 (``InProcessPair.step``), and the simulator link's decode of a frame's datagram (the simulator's own
-encoder, truth at 50 Hz) and the HIL_ACTUATOR_CONTROLS send; per code tree, alternately.
+encoder, HIL_STATE_QUATERNION every frame as ``python -m sim`` sends it) and the HIL_ACTUATOR_CONTROLS
+send, and the simulator server's side of the same frames (its frame's encode and send, its read and
+handling of the answer); per code tree, alternately.
+
+``--micro R``: first the edge's pieces in a hot loop, best of R repeats of 500 calls (thread CPU;
+the least a piece costs, what the load adds left out): the simulator link's decode of a usual
+frame's datagram (HIL_STATE_QUATERNION + HIL_SENSOR) and its ``read_latest`` with the simulator's
+send of that datagram (the system calls included), the HIL_ACTUATOR_CONTROLS encode, the server's
+handling of that answer and its encode of the frame (no socket).
 
 ``--code DIR`` (repeatable): run the processes on the code of each tree in turn (``PYTHONPATH``),
 alternating round by round, so that before / after compare under the same load. ``--profile``:
@@ -85,6 +93,7 @@ class RunResult:
     ap_compute_p50_us: float | None
     load: float
     profiles: dict[str, Counter[str]]
+    stage_us: dict[str, float]  # --stages: the autopilot loop's thread CPU per frame and stage [us]
 
 
 def proc_cpu_s(pid: int) -> float:
@@ -168,7 +177,14 @@ def group_of(frame: str) -> str:
 
 
 def one_run(
-    code: Path, vehicle: str, seconds: float, settle_s: float, truth_hz: float, profile: bool, cprofile: Path | None
+    code: Path,
+    vehicle: str,
+    seconds: float,
+    settle_s: float,
+    truth_hz: float,
+    profile: bool,
+    cprofile: Path | None,
+    stages: bool = False,
 ) -> RunResult:
     g, a, s = free_udp_port(), free_udp_port(), free_udp_port()
     with tempfile.TemporaryDirectory() as tmp_name:
@@ -182,7 +198,8 @@ def one_run(
         ap = spawn(
             [sys.executable, *prof_argv, "-m", "autopilot", "--vehicle", vehicle, "--sim-port", str(s),
              "--gcs-port", str(g), "--api-port", str(a), "--speed", "0", "--quiet",
-             "--params", str(tmp / "params.json"), "--log-dir", str(tmp / "ulog"), "--summary-out", str(summary)],
+             "--params", str(tmp / "params.json"), "--log-dir", str(tmp / "ulog"), "--summary-out", str(summary),
+             *(["--profile-frames", str(tmp / "frames.json")] if stages else [])],
             code, tmp, tmp / "autopilot.log",
         )  # fmt: skip
         gcs = Gcs(g)
@@ -241,6 +258,7 @@ def one_run(
             stop(sim)
         if len(att) < 2:
             raise RuntimeError(f"fewer than two ATTITUDE messages in {seconds} s")
+        stage_us = read_stages(tmp / "frames.json.csv", att[0][0], att[-1][0]) if stages else {}
         sim_s = att[-1][0] - att[0][0]
         wall_s = att[-1][1] - att[0][1]
         rtf_st = float("nan")
@@ -266,6 +284,7 @@ def one_run(
             ap_compute_p50_us=p50,
             load=load,
             profiles=profiles,
+            stage_us=stage_us,
         )
 
 
@@ -315,38 +334,123 @@ for i in range(frames):
                 except BlockingIOError:
                     break
 tx = sum(link.stats.tx for link in links)
-# the simulator link: the simulator's own datagrams (a hover's frames, truth at 50 Hz) decoded
+# the simulator link: the simulator's own datagrams (a hover's frames, the truth every frame as python -m sim) decoded
 sim = Simulator(pair.vehicle, SimConfig(), 1)
-server = SimServer(sim, 0, host="127.0.0.1", truth_period_us=20_000)
+server = SimServer(sim, 0, host="127.0.0.1")
 sl = SimLink("127.0.0.1", server.port)
 server.peer = ("127.0.0.1", sl.sock.getsockname()[1])
 hover = ActuatorCommand(0, (0.55,) * pair.vehicle.n_rotors, True)
-read = send = 0.0
+read = send = s_send = s_read = 0.0
 n = 0
 for i in range(frames):
     fr = sim.sensor_frame()
     hb, truth = server._due_flags(sim.time_us)
-    server.send_frame(fr, hb, truth)
+    server._awaited_us = fr.imu.time_us
+    server._cmd = None
     c0 = clock()
+    server.send_frame(fr, hb, truth)
+    c1 = clock()
     got = sl.read()
     while sl.read() is not None:
         pass
-    c1 = clock()
+    c2 = clock()
     cmd = ActuatorCommand(fr.imu.time_us, hover.controls, True)
     sl.send_actuators(cmd)
-    c2 = clock()
-    read += c1 - c0
-    send += c2 - c1
+    c3 = clock()
+    server.poll(0.0, answer=True)  # the server's read of the answer (loopback: already queued)
+    c4 = clock()
+    s_send += c1 - c0
+    read += c2 - c1
+    send += c3 - c2
+    s_read += c4 - c3
     n += got is not None
-    sim.advance(cmd)
-    while True:
-        try:
-            server.sock.recv(65535)
-        except BlockingIOError:
-            break
+    sim.advance(server._cmd or cmd)
 print(json.dumps({"core_us": core / frames * 1e6, "links_us": svc / frames * 1e6, "msgs_per_frame": tx / frames,
-                  "read_us": read / max(1, n) * 1e6, "send_us": send / frames * 1e6, "frames": n}))
+                  "read_us": read / max(1, n) * 1e6, "send_us": send / frames * 1e6, "frames": n,
+                  "sim_send_us": s_send / frames * 1e6, "sim_read_us": s_read / frames * 1e6}))
 """
+
+
+_MICRO_WORKER = r"""
+import json, sys, time, timeit
+from autopilot.sim_link import SimLink
+from ftc_common.messages import ActuatorCommand
+from ftc_common.vehicle import load_vehicle
+from sim.config import SimConfig
+from sim.server import SimServer
+from sim.simulator import Simulator
+
+repeat = int(sys.argv[1])
+veh = load_vehicle("eth")
+sim = Simulator(veh, SimConfig(), 1)
+server = SimServer(sim, 0, host="127.0.0.1")
+sl = SimLink("127.0.0.1", server.port)
+server.peer = ("127.0.0.1", sl.sock.getsockname()[1])
+plain = None  # a usual frame: HIL_STATE_QUATERNION + HIL_SENSOR in one datagram
+for i in range(300):
+    fr = sim.sensor_frame()
+    hb, truth = server._due_flags(sim.time_us)
+    server.send_frame(fr, hb, truth)
+    time.sleep(0.0005)
+    data = sl.sock.recv(4096)
+    if plain is None and i > 10 and fr.gps is None and fr.esc is None and fr.battery is None and not hb:
+        plain = (fr, data)
+    sim.advance(ActuatorCommand(fr.imu.time_us, (0.55,) * veh.n_rotors, True))
+fr, data = plain
+hover = ActuatorCommand(fr.imu.time_us, (0.55,) * veh.n_rotors, True)
+
+
+class NoSocket:  # the encode alone (the sends are the kernel's, measured with the processes)
+    def sendto(self, *a):
+        pass
+
+
+def best(fn, n=500):
+    fn()
+    return min(timeit.repeat(fn, number=n, repeat=repeat, timer=time.thread_time)) / n * 1e6
+
+
+def decode():
+    sl._take(data)
+    return sl._frame(sl._latest)
+
+
+def read():
+    server.send_frame(fr, False, True)
+    return sl.read_latest()
+
+
+out = {"decode": best(decode), "read": best(read)}
+real, sl.sock = sl.sock, NoSocket()
+out["act_encode"] = best(lambda: sl.send_actuators(hover))
+sl.sock = real
+answer = sl.codec.encode(93, sl._act_values)
+addr = server.peer
+
+
+def handle():
+    server._cmd = None
+    server._awaited_us = hover.time_us
+    server._receive(answer, addr)
+
+
+out["answer"] = best(handle)
+real, server.sock = server.sock, NoSocket()
+out["frame_encode"] = best(lambda: server.send_frame(fr, False, True))
+server.sock = real
+print(json.dumps(out))
+"""
+
+
+def micro_rows(code: Path, repeat: int) -> dict[str, float]:
+    """The edge's pieces in a hot loop (see ``--micro``) on the code of ``code``."""
+    env = dict(os.environ, PYTHONPATH=str(code))
+    out = subprocess.run(
+        [sys.executable, "-c", _MICRO_WORKER, str(repeat)], env=env, capture_output=True, text=True, timeout=900
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"micro worker failed on {code}: {out.stderr[-2000:]}")
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
 def links_rows(code: Path, frames: int) -> dict[str, float]:
@@ -358,6 +462,42 @@ def links_rows(code: Path, frames: int) -> dict[str, float]:
     if out.returncode != 0:
         raise RuntimeError(f"links worker failed on {code}: {out.stderr[-2000:]}")
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def read_stages(csv_path: Path, t0_s: float, t1_s: float) -> dict[str, float]:
+    """Mean thread CPU per frame [us] of each stage of the autopilot's loop (its
+    ``--profile-frames`` records) over the frames of simulated time ``t0_s`` to ``t1_s``."""
+    if not csv_path.exists():
+        return {}
+    lines = csv_path.read_text().splitlines()
+    head = lines[0].split(",")
+    cols = [(i, h[: -len("_cpu_ms")]) for i, h in enumerate(head) if h.endswith("_cpu_ms") and h != "kernel_cpu_ms"]
+    sums = dict.fromkeys([name for _, name in cols] + ["kernel", "wait_wall"], 0.0)
+    w_col = head.index("wait_wall_ms")
+    k_col = head.index("kernel_cpu_ms")
+    n = 0
+    for line in lines[1:]:
+        v = line.split(",")
+        if not t0_s <= float(v[0]) <= t1_s:
+            continue
+        n += 1
+        for i, name in cols:
+            sums[name] += float(v[i])
+        sums["kernel"] += float(v[k_col])
+        sums["wait_wall"] += float(v[w_col])
+    return {k: s / max(1, n) * 1e3 for k, s in sums.items()}
+
+
+def print_stages(stage_us: dict[str, float]) -> None:
+    total = sum(v for k, v in stage_us.items() if k not in ("kernel", "wait_wall"))
+    print(
+        f"  autopilot loop, thread CPU per frame by stage (--profile-frames; the timers add ~2 us a stage): "
+        f"{total:.1f} us, of it in the kernel {stage_us.get('kernel', 0.0):.1f} us; waiting for the frame "
+        f"(wall) {stage_us.get('wait_wall', 0.0):.1f} us"
+    )
+    for k, v in stage_us.items():
+        if k not in ("kernel", "wait_wall"):
+            print(f"    {k:<12} {v:7.1f} us")
 
 
 def print_profile(name: str, prof: Counter[str], top: int) -> None:
@@ -415,8 +555,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--code", type=Path, action="append", default=[], help="code tree to run (repeatable)")
     ap.add_argument("--truth-hz", type=float, default=0.0, help="also HIL_STATE_QUATERNION to the GCS at this rate")
     ap.add_argument("--profile", action="store_true", help="py-spy profile of both processes")
+    ap.add_argument(
+        "--stages",
+        action="store_true",
+        help="run the autopilot with --profile-frames and print its loop's CPU per frame by stage (the timers "
+        "slow it: its RTF is then not the speed)",
+    )
     ap.add_argument("--links", type=int, default=0, metavar="N", help="first the in-process edge costs over N frames")
-    ap.add_argument("--links-only", action="store_true", help="with --links: not the processes over UDP")
+    ap.add_argument("--links-only", action="store_true", help="with --links/--micro: not the processes over UDP")
+    ap.add_argument(
+        "--micro",
+        type=int,
+        default=0,
+        metavar="R",
+        help="first the edge's pieces in a hot loop (simulator-link decode and read, answer encode, the server's "
+        "answer handling and frame encode), best of R repeats, thread CPU",
+    )
     ap.add_argument("--top", type=int, default=20)
     ap.add_argument(
         "--cprofile",
@@ -430,18 +584,39 @@ def main(argv: list[str] | None = None) -> int:
     codes = [c.resolve() for c in args.code] or [HERE]
     load = os.getloadavg()
     print(f"machine: {os.cpu_count()} CPUs, load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1/5/15 min)")
+    if args.micro > 0:
+        print(
+            f"== the edge's pieces in a hot loop, thread CPU us per call, best of {args.micro} repeats of 500 "
+            "(a usual frame: HIL_STATE_QUATERNION + HIL_SENSOR) =="
+        )
+        print(
+            f"{'code':<28} {'AP: decode':>11} {'AP: read_latest + sim send':>27} {'AP: answer encode':>18}"
+            f" {'sim: answer handling':>21} {'sim: frame encode':>18}"
+        )
+        for _ in range(args.rounds):
+            for code in codes:
+                mr = micro_rows(code, args.micro)
+                print(
+                    f"{str(code)[-28:]:<28} {mr['decode']:>8.2f} us {mr['read']:>24.2f} us {mr['act_encode']:>15.2f} us"
+                    f" {mr['answer']:>18.2f} us {mr['frame_encode']:>15.2f} us",
+                    flush=True,
+                )
+        print()
+        if args.links_only and args.links <= 0:
+            return 0
     if args.links > 0:
         print(f"== the autopilot process's edge in-process, thread CPU us per frame, hovering, {args.links} frames ==")
         print(
             f"{'code':<28} {'cores (pair.step)':>18} {'GCS+API telemetry':>18} {'msgs/frame':>11}"
-            f" {'sim link decode':>16} {'actuator send':>14}"
+            f" {'sim link decode':>16} {'actuator send':>14} {'sim: frame send':>16} {'sim: answer read':>17}"
         )
         for _ in range(args.rounds):
             for code in codes:
                 lr = links_rows(code, args.links)
                 print(
                     f"{str(code)[-28:]:<28} {lr['core_us']:>15.1f} us {lr['links_us']:>15.1f} us"
-                    f" {lr['msgs_per_frame']:>11.2f} {lr['read_us']:>13.1f} us {lr['send_us']:>11.1f} us",
+                    f" {lr['msgs_per_frame']:>11.2f} {lr['read_us']:>13.1f} us {lr['send_us']:>11.1f} us"
+                    f" {lr['sim_send_us']:>13.1f} us {lr['sim_read_us']:>14.1f} us",
                     flush=True,
                 )
         print()
@@ -458,7 +633,9 @@ def main(argv: list[str] | None = None) -> int:
     results: list[RunResult] = []
     for _ in range(args.rounds):
         for code in codes:
-            r = one_run(code, args.vehicle, args.seconds, args.settle, args.truth_hz, args.profile, args.cprofile)
+            r = one_run(
+                code, args.vehicle, args.seconds, args.settle, args.truth_hz, args.profile, args.cprofile, args.stages
+            )
             results.append(r)
             c = r.cpu_us
             p50 = f"{r.ap_compute_p50_us:.0f} us" if r.ap_compute_p50_us is not None else "-"
@@ -468,6 +645,8 @@ def main(argv: list[str] | None = None) -> int:
                 f" {r.load:>5.1f}",
                 flush=True,
             )
+            if r.stage_us:
+                print_stages(r.stage_us)
             for name, prof in r.profiles.items():
                 print_profile(f"{name} ({str(code)[-28:]})", prof, args.top)
             if args.cprofile is not None:
