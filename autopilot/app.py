@@ -43,8 +43,12 @@ from autopilot.frame_budget import (
     SPIN_CONTROLLERS,
     FrameBudget,
     FrameProfiler,
+    FrameRecorder,
     NullProfiler,
+    install_event_hooks,
     phase_of,
+    read_steal_ticks,
+    thread_rusage_reader,
 )
 from autopilot.gcs_link import GcsLink, LinkEvent
 from autopilot.interfaces import AckResult, Severity, StatusText, VehicleSnapshot
@@ -286,10 +290,19 @@ class AutopilotProcess:
         self.stop_reason = ""
         self.pending_sim: list[int] = []
         self.quiet = args.quiet
-        self.budget = FrameBudget(time.perf_counter)
-        # the same frames on this thread's CPU clock: the compute itself, without the time the
-        # process waited for a core (on a busy machine wall and CPU time part)
-        self.cpu_budget = FrameBudget(time.thread_time)
+        # each frame's compute over one span on the wall clock and on this thread's CPU clock
+        # (the compute itself, without the time the process waited for a core), and the
+        # always-on record of what ran in the frames over 2 ms (autopilot/frame_budget.py)
+        self.recorder = FrameRecorder(
+            time.perf_counter,
+            time.thread_time,
+            rusage=thread_rusage_reader(),
+            steal=read_steal_ticks,
+            modules=lambda: len(sys.modules),
+        )
+        self._unhook = install_event_hooks(self.recorder)
+        self.budget: FrameBudget = self.recorder.wall
+        self.cpu_budget: FrameBudget = self.recorder.cpu
         self.gc_pacer = GcPacer()
         self.profile_file: Path | None = getattr(args, "profile_frames", None)
         self.profiler: FrameProfiler | NullProfiler = (
@@ -463,6 +476,7 @@ class AutopilotProcess:
         flush_at = math.inf  # when telemetry waiting in the links is due to go out (wall s)
         gcs, api = self.links
         mark = self.profiler.mark  # a no-op unless --profile-frames
+        rec = self.recorder
         self.profiler.start()
         P_GC, P_FLUSH, P_WAIT, P_POLL, P_FWD, P_READ, P_CORE = range(7)  # PROFILE_STAGES
         P_SEND, P_ACCOUNT, P_TEXTS, P_ULOG, P_MISSION, P_STREAMS = range(7, len(PROFILE_STAGES))
@@ -474,6 +488,7 @@ class AutopilotProcess:
             if wall - last_ulog_flush >= 1.0:  # the log reaches the file at least once a wall second
                 self.ulog.flush()
                 last_ulog_flush = wall
+                rec.sample_steal()
                 mark(P_FLUSH)
             if frames == 0 and wall - last_hello > 0.2:
                 sim.hello()
@@ -529,8 +544,8 @@ class AutopilotProcess:
                 last_frame_wall = wall
             if frame is None:
                 continue
-            self.budget.begin()
-            self.cpu_budget.begin()
+            rec.wake(wall)
+            rec.begin()
             if last_act is not None and frame.imu.time_us <= last_act.time_us:
                 # the simulator sent a frame again (our answer was late, e.g. a long planning step):
                 # answer it with what we already sent instead of stepping the controllers twice
@@ -544,6 +559,7 @@ class AutopilotProcess:
             frames += 1
             mark(P_READ)
             act = core.on_frame(frame.imu, frame.gps, frame.truth, frame.battery, frame.esc)
+            rec.core_done()
             mark(P_CORE)
             last_act = act
             sim.send_actuators(act)
@@ -568,6 +584,7 @@ class AutopilotProcess:
                 link.service(snapshot, frame.imu.time_us, shared)
             flush_at = min(gcs.flush_deadline(), api.flush_deadline())
             mark(P_STREAMS)
+            rec.done()
             self.profiler.frame(frame.imu.time_us, phase)
 
     def _forward_sim_requests(self) -> None:
@@ -595,14 +612,13 @@ class AutopilotProcess:
         c = core.commander
         since = None if self._switch_us is None else (time_us - self._switch_us) * 1e-6
         phase = phase_of(core.controller, c.armed, c.in_air, c.mode == Px4Mode.AUTO_LAND, since)
-        res = self.budget.end(time_us, phase)
-        self.cpu_budget.end(time_us, phase)
-        if res.window is not None:
+        res, res_cpu = self.recorder.end(time_us, phase)
+        if res.window is not None:  # the wall clock: what the vehicle sees
             for link in self.links:
                 link.set_load(res.window.load_permille)
                 link.send_named_float("FRAME_MAX", res.window.frame_max_ms, time_us)
-        if res.warning is not None:
-            self._broadcast(StatusText(time_us, Severity.WARNING, res.warning))
+        if res_cpu.warning is not None:  # compute over budget (a frame only late is not warned)
+            self._broadcast(StatusText(time_us, Severity.WARNING, res_cpu.warning))
         return phase
 
     def summary(self) -> dict[str, object]:
@@ -612,6 +628,7 @@ class AutopilotProcess:
             "warm_up_s": self.warm_up_s,
             "frame_budget": self.budget.summary(),
             "frame_budget_cpu": self.cpu_budget.summary(),
+            "frame_recorder": self.recorder.summary(),
             "gc_passes_between_frames": list(self.gc_pacer.passes),
             "sim_link": {
                 "frames": s.frames,
@@ -663,6 +680,7 @@ class AutopilotProcess:
             self.core.say(Severity.INFO, "GCS connection regained")
 
     def close(self) -> None:
+        self._unhook()
         self.gc_pacer.stop()
         self.ulog.close()
         for link in self.links:
@@ -709,8 +727,9 @@ def main(argv: list[str] | None = None) -> int:
     st = proc.sim.stats
     print(
         f"autopilot: frame budget: {proc.budget.summary_line()}; "
-        f"CPU time: {proc.cpu_budget.summary_line()}; skipped {st.skipped_frames}, "
-        f"repeated {st.repeated_frames} frames",
+        f"CPU time: {proc.cpu_budget.summary_line()}; late (wall over budget, CPU not) "
+        f"{proc.recorder.late_frames}, over {proc.recorder.slow_s * 1e3:g} ms {proc.recorder.slow_frames}; "
+        f"skipped {st.skipped_frames}, repeated {st.repeated_frames} frames",
         flush=True,
     )
     if args.summary_out is not None:

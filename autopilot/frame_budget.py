@@ -24,7 +24,7 @@ import math
 from array import array
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -472,3 +472,298 @@ class FrameProfiler:
                 vals += [f"{r[3] * 1e3:.4f}", str(int(r[4]))]
                 vals += [f"{x * 1e3:.4f}" for x in r[_HEAD : _HEAD + 2 * n]]
                 f.write(",".join(vals) + "\n")
+
+
+# --------------------------------------------------------------------------- flight recorder
+# one ring record's values (FrameRecorder.RING_FIELDS)
+_R_TIME, _R_PHASE, _R_WAKE, _R_BEGIN, _R_CORE, _R_END, _R_DONE, _R_CPU, _R_MODS, _R_EVENTS = range(10)
+_R_N = 10
+
+
+class RusageLike(Protocol):
+    """This thread's counters so far, as ``resource.getrusage(RUSAGE_THREAD)`` returns them."""
+
+    @property
+    def ru_nivcsw(self) -> int: ...  # involuntary context switches (preempted)
+    @property
+    def ru_nvcsw(self) -> int: ...  # voluntary context switches (blocked in a system call)
+    @property
+    def ru_minflt(self) -> int: ...  # minor page faults
+    @property
+    def ru_majflt(self) -> int: ...  # major page faults (read from disk)
+    @property
+    def ru_stime(self) -> float: ...  # kernel CPU time [s] (irq work is charged to the thread too)
+
+
+def thread_rusage_reader() -> Callable[[], RusageLike]:
+    """``getrusage(RUSAGE_THREAD)`` as a call without a Python frame (one system call)."""
+    import functools  # noqa: PLC0415 - edge helper
+    import resource  # noqa: PLC0415
+
+    return functools.partial(resource.getrusage, resource.RUSAGE_THREAD)
+
+
+def read_steal_ticks(path: str = "/proc/stat") -> int:
+    """The machine's stolen time so far (``/proc/stat``, the ``cpu`` line's ``steal`` field, in
+    USER_HZ ticks: 10 ms): time the hypervisor ran something else while this VM's vCPUs wanted
+    to run. -1 when it cannot be read (not Linux)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.readline().split()
+        return int(head[8]) if head and head[0] == b"cpu" and len(head) > 8 else -1
+    except (OSError, ValueError):
+        return -1
+
+
+class FrameRecorder:
+    """Always-on flight recorder: each frame's compute on both clocks over ONE span, and what ran
+    in the frames over :attr:`slow_s`.
+
+    The frame's compute is the span from its HIL_SENSOR read (:meth:`begin`) to its
+    HIL_ACTUATOR_CONTROLS sent (:meth:`end`), read on both injected clocks in nested order (wall,
+    CPU ... CPU, wall), so the CPU span lies inside the wall span: the thread's CPU time can
+    exceed the wall time of a frame only by the clocks' own error. Both go to a
+    :class:`FrameBudget` (:attr:`wall` and :attr:`cpu`).
+
+    * **Compute over budget** is judged on the CPU clock (``cpu_clock``, the thread's CPU time):
+      the work the frame did. A frame whose wall time is over the budget while its CPU time is
+      not is **late**: the thread was not running (another process had the core, the hypervisor
+      stole the vCPU), which a flight computer's real-time scheduler would not allow. The same
+      split as PX4's perf counters: a cycle's elapsed time (on NuttX, where the control task is
+      not preempted, its compute) and the interval counter's late cycles.
+    * Every frame leaves a record in a ring of the last :attr:`ring` frames (a flat
+      ``array.array``: no objects per frame, nothing for the cyclic collector): simulated time,
+      phase, the loop's wake-up, compute begin, the core's end, the answer sent, the frame's work
+      done (wall clock), the compute's CPU time, and what :meth:`note_event` counted in the
+      frame's span (the collector's passes, numba compiling or loading a specialisation) and
+      the number of loaded modules added (a lazy import).
+    * A frame whose compute (wall or CPU) is over :attr:`slow_s` is **dumped** (all counted;
+      kept: the ``max_dumps // 2`` slowest by CPU time and by wall time): its record, the
+      thread's counters over the compute (``rusage``: involuntary / voluntary context
+      switches, page faults, kernel CPU time, read at begin and again at such a frame's end),
+      the machine's stolen time since the last sample (``steal``, sampled by
+      :meth:`sample_steal` between frames), and the ring's previous frames (what led up to it).
+
+    ``rusage`` and ``steal`` are injected (:func:`thread_rusage_reader`, :func:`read_steal_ticks`), as
+    are the clocks, so a test drives it all; ``modules`` returns the number of loaded modules
+    (``lambda: len(sys.modules)``)."""
+
+    def __init__(
+        self,
+        wall_clock: Callable[[], float],
+        cpu_clock: Callable[[], float],
+        rusage: Callable[[], RusageLike] | None = None,
+        steal: Callable[[], int] | None = None,
+        modules: Callable[[], int] | None = None,
+        slow_s: float = 0.002,
+        budget_s: float = FRAME_BUDGET_S,
+        ring: int = 16,
+        max_dumps: int = 40,
+    ) -> None:
+        self.wall_clock = wall_clock
+        self.cpu_clock = cpu_clock
+        self.rusage = rusage
+        self.steal = steal
+        self.modules = modules
+        self.slow_s = slow_s
+        self.budget_s = budget_s
+        self.ring = ring
+        self.max_dumps = max_dumps
+        self.wall = FrameBudget(wall_clock, budget_s)
+        self.cpu = FrameBudget(cpu_clock, budget_s)
+        self._buf = array("d", [0.0] * (ring * _R_N))
+        self._k = 0  # frames recorded
+        self._cur = array("d", [0.0] * _R_N)
+        self._w0 = self._c0 = 0.0
+        self._ru0: RusageLike | None = None
+        self._mods0 = 0
+        self.events: dict[str, int] = {}  # counts by kind, whole run
+        self._events_total = 0
+        self._events0 = 0
+        self._event_kinds: list[str] = []  # kinds seen since begin
+        self._steal_last = steal() if steal is not None else -1
+        # the dumps kept: the max_dumps // 2 slowest frames by CPU time and by wall time
+        self._by_cpu: list[tuple[float, int, dict[str, Any]]] = []  # min-heaps of (time [s], frame, dump)
+        self._by_wall: list[tuple[float, int, dict[str, Any]]] = []
+        self.slow_frames = 0
+        self.late_frames = 0  # wall over the budget, compute (CPU) not
+        self.cpu_over_wall = 0  # frames whose CPU time exceeded their wall time (clock error)
+
+    # ---- hooks
+    def note_event(self, kind: str) -> None:
+        """Something ran that a frame should not contain (``"gc"``: a collector's pass;
+        ``"numba"``: numba compiling or loading a specialisation); counted in the current span."""
+        self.events[kind] = self.events.get(kind, 0) + 1
+        self._events_total += 1
+        if len(self._event_kinds) < 8:
+            self._event_kinds.append(kind)
+
+    def sample_steal(self) -> None:
+        """Between frames (about once a second): the reference for the next dump's stolen time."""
+        if self.steal is not None:
+            self._steal_last = self.steal()
+
+    # ---- the frame
+    def wake(self, wall_s: float) -> None:
+        """The loop woke up with the frame's datagram ready (its wall time, already read)."""
+        self._cur[_R_WAKE] = wall_s
+
+    def begin(self) -> None:
+        """The frame's HIL_SENSOR has been read: the compute starts (wall, then CPU)."""
+        self._w0 = w0 = self.wall_clock()
+        self._c0 = self.cpu_clock()
+        self._cur[_R_BEGIN] = w0
+        self._ru0 = self.rusage() if self.rusage is not None else None
+        self._mods0 = self.modules() if self.modules is not None else 0
+        self._events0 = self._events_total
+        self._event_kinds.clear()
+
+    def core_done(self) -> None:
+        """The core's frame is computed (the answer is being sent)."""
+        self._cur[_R_CORE] = self.wall_clock()
+
+    def end(self, time_us: int, phase: str) -> tuple[FrameResult, FrameResult]:
+        """The answer has been sent (CPU, then wall): account the frame; returns the wall and the
+        CPU budgets' results (telemetry uses the wall one: what the vehicle sees; overruns are the
+        CPU one's)."""
+        c1 = self.cpu_clock()
+        w1 = self.wall_clock()
+        wall_s = max(0.0, w1 - self._w0)
+        cpu_s = max(0.0, c1 - self._c0)
+        cur = self._cur
+        cur[_R_TIME] = time_us
+        cur[_R_PHASE] = PHASES.index(phase) if phase in PHASES else -1
+        cur[_R_END] = w1
+        cur[_R_CPU] = cpu_s
+        cur[_R_MODS] = (self.modules() - self._mods0) if self.modules is not None else 0
+        cur[_R_EVENTS] = self._events_total - self._events0
+        if cpu_s > wall_s:
+            self.cpu_over_wall += 1
+        if wall_s > self.budget_s and cpu_s <= self.budget_s:
+            self.late_frames += 1
+        if wall_s > self.slow_s or cpu_s > self.slow_s:
+            self.slow_frames += 1
+            half = self.max_dumps // 2
+            by_cpu, by_wall = self._by_cpu, self._by_wall
+            if len(by_cpu) < half or cpu_s > by_cpu[0][0] or len(by_wall) < half or wall_s > by_wall[0][0]:
+                d = self._dump(wall_s, cpu_s)
+                for heap, key in ((by_cpu, cpu_s), (by_wall, wall_s)):
+                    if len(heap) < half:
+                        heapq.heappush(heap, (key, self._k, d))
+                    elif key > heap[0][0]:
+                        heapq.heapreplace(heap, (key, self._k, d))
+        return self.wall.record(time_us, wall_s, phase), self.cpu.record(time_us, cpu_s, phase)
+
+    def done(self) -> None:
+        """The frame's work after its answer (accounting, texts, log, streams) is done: the
+        record goes into the ring."""
+        cur = self._cur
+        cur[_R_DONE] = self.wall_clock()
+        i = (self._k % self.ring) * _R_N
+        self._buf[i : i + _R_N] = cur
+        self._k += 1
+        for j in range(_R_N):
+            cur[j] = 0.0
+
+    # ---- dumps
+    def _record_dict(self, r: Any, prev_done: float | None) -> dict[str, Any]:
+        ph = int(r[_R_PHASE])
+        d: dict[str, Any] = {
+            "time_s": round(r[_R_TIME] * 1e-6, 6),
+            "phase": PHASES[ph] if ph >= 0 else "?",
+            "read_ms": round((r[_R_BEGIN] - r[_R_WAKE]) * 1e3, 3) if r[_R_WAKE] else None,
+            "core_ms": round((r[_R_CORE] - r[_R_BEGIN]) * 1e3, 3) if r[_R_CORE] else None,
+            "send_ms": round((r[_R_END] - r[_R_CORE]) * 1e3, 3) if r[_R_CORE] else None,
+            "compute_wall_ms": round((r[_R_END] - r[_R_BEGIN]) * 1e3, 3),
+            "compute_cpu_ms": round(r[_R_CPU] * 1e3, 3),
+            "after_ms": round((r[_R_DONE] - r[_R_END]) * 1e3, 3) if r[_R_DONE] else None,
+            "modules_added": int(r[_R_MODS]),
+            "events": int(r[_R_EVENTS]),
+        }
+        if prev_done is not None and r[_R_WAKE]:
+            d["idle_ms"] = round((r[_R_WAKE] - prev_done) * 1e3, 3)  # previous frame done -> this wake-up
+        return d
+
+    def _previous(self) -> list[dict[str, Any]]:
+        n = min(self._k, self.ring)
+        recs = [self._buf[((self._k - n + j) % self.ring) * _R_N :][:_R_N] for j in range(n)]
+        out = []
+        for j, r in enumerate(recs):
+            out.append(self._record_dict(r, recs[j - 1][_R_DONE] if j else None))
+        return out
+
+    def _dump(self, wall_s: float, cpu_s: float) -> dict[str, Any]:
+        prev = self._previous()
+        d = self._record_dict(self._cur, None)
+        d["compute_wall_ms"] = round(wall_s * 1e3, 3)
+        d["compute_cpu_ms"] = round(cpu_s * 1e3, 3)
+        if prev and self._cur[_R_WAKE]:
+            d["idle_ms"] = round(
+                (self._cur[_R_WAKE] - self._buf[((self._k - 1) % self.ring) * _R_N + _R_DONE]) * 1e3, 3
+            )
+        d["event_kinds"] = list(self._event_kinds)
+        if self.rusage is not None and self._ru0 is not None:
+            r1 = self.rusage()
+            r0 = self._ru0
+            d["rusage"] = {
+                "nivcsw": r1.ru_nivcsw - r0.ru_nivcsw,
+                "nvcsw": r1.ru_nvcsw - r0.ru_nvcsw,
+                "minflt": r1.ru_minflt - r0.ru_minflt,
+                "majflt": r1.ru_majflt - r0.ru_majflt,
+                "stime_ms": round((r1.ru_stime - r0.ru_stime) * 1e3, 3),
+            }
+        if self.steal is not None:
+            s = self.steal()
+            d["steal_ticks_since_sample"] = s - self._steal_last if s >= 0 and self._steal_last >= 0 else None
+            self._steal_last = s
+        d["previous"] = prev
+        return d
+
+    @property
+    def dumps(self) -> list[dict[str, Any]]:
+        """The dumps kept (the slowest frames by CPU and by wall time), in flight order."""
+        kept = {k: d for _, k, d in (*self._by_cpu, *self._by_wall)}
+        return [kept[k] for k in sorted(kept)]
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready: the counts (slow, late, CPU over wall, events) and the dumps."""
+        return {
+            "slow_ms": self.slow_s * 1e3,
+            "frames": self._k,
+            "slow_frames": self.slow_frames,
+            "late_frames": self.late_frames,
+            "cpu_over_wall_frames": self.cpu_over_wall,
+            "events": dict(self.events),
+            "dumps": self.dumps,
+        }
+
+
+def install_event_hooks(recorder: FrameRecorder) -> Callable[[], None]:
+    """The edge's hooks into ``recorder``: the collector's passes (``gc.callbacks``) and numba's
+    compiler lock (taken to compile a specialisation or load one from the cache). Returns the
+    function that removes them."""
+    import gc  # noqa: PLC0415 - edge helper
+
+    import numba.core.event as nev  # noqa: PLC0415
+
+    def on_gc(phase: str, _info: dict[str, int]) -> None:
+        if phase == "start":
+            recorder.note_event("gc")
+
+    class _NumbaListener(nev.Listener):
+        def on_start(self, event: nev.Event) -> None:
+            recorder.note_event("numba")
+
+        def on_end(self, event: nev.Event) -> None:
+            pass
+
+    listener = _NumbaListener()
+    gc.callbacks.append(on_gc)
+    nev.register("numba:compiler_lock", listener)
+
+    def remove() -> None:
+        if on_gc in gc.callbacks:
+            gc.callbacks.remove(on_gc)
+        nev.unregister("numba:compiler_lock", listener)
+
+    return remove

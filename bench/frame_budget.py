@@ -130,6 +130,37 @@ def profile_lines(tag: str, prof: dict[str, Any], n: int = 3) -> list[str]:
     return out
 
 
+def _dump_line(d: dict[str, Any]) -> str:
+    """One dumped frame of the autopilot's flight recorder [ms]."""
+    ru = d.get("rusage", {})
+    prev = d.get("previous", [])
+    before = prev[-1] if prev else {}
+    return (
+        f"t{d['time_s'] - FAULT_T_S:+.3f} s ({d['phase']}): wall {d['compute_wall_ms']:.2f} CPU "
+        f"{d['compute_cpu_ms']:.2f} (core {_f(d.get('core_ms'), 2)}, send {_f(d.get('send_ms'), 2)}); "
+        f"preempted {ru.get('nivcsw', '-')}x, blocked {ru.get('nvcsw', '-')}x, kernel CPU {_f(ru.get('stime_ms'), 2)}, "
+        f"faults {ru.get('minflt', '-')}/{ru.get('majflt', '-')}, "
+        f"steal ticks {d.get('steal_ticks_since_sample', '-')}, "
+        f"events {d.get('event_kinds') or '-'}, modules +{d.get('modules_added', 0)}; read {_f(d.get('read_ms'), 2)}, "
+        f"idle before {_f(d.get('idle_ms'), 2)}, previous frame's work after its answer {_f(before.get('after_ms'), 2)}"
+    )
+
+
+def recorder_lines(tag: str, rec: dict[str, Any], n: int = 6) -> list[str]:
+    """The flight recorder's counts and its slowest dumped frames (by CPU, then by wall)."""
+    if not rec:
+        return []
+    out = [
+        f"{tag}: recorder: {rec['slow_frames']} frames over {rec['slow_ms']:g} ms (wall or CPU), late "
+        f"{rec['late_frames']}, CPU > wall {rec['cpu_over_wall_frames']}, events in the run {rec['events'] or '-'}"
+    ]
+    dumps = rec.get("dumps", [])
+    by_cpu = sorted(dumps, key=lambda d: -d["compute_cpu_ms"])[:n]
+    by_wall = sorted((d for d in dumps if d not in by_cpu), key=lambda d: -d["compute_wall_ms"])[: max(0, n - 3)]
+    out += [f"{tag}:   {_dump_line(d)}" for d in (*by_cpu, *by_wall)]
+    return out
+
+
 def _f(x: object, nd: int = 3) -> str:
     if not isinstance(x, int | float) or (isinstance(x, float) and math.isnan(x)):
         return "-"
@@ -199,18 +230,23 @@ def main() -> None:
                         )
                     line += f"; crashed {r['sim'].get('crashed', '-')}"
                     extras.append(line)
+                    extras += recorder_lines(f"{mode:8s} {flight:8s} seed {seed}", r["ap"].get("frame_recorder", {}))
                     extras += profile_lines(f"{mode:8s} {flight:8s} seed {seed}", r["profile"])
 
     print(f"\nFrame compute [ms] vs the 4 ms budget (free-running at --speed {args.speed:g}; set {args.set or '-'})\n")
+    print("One span per frame, from its HIL_SENSOR read to its HIL_ACTUATOR_CONTROLS sent, on two clocks:")
     print("wall: the frame's wall time (what the vehicle sees); CPU: the autopilot thread's CPU time in it")
-    print("(the compute alone: on a busy machine the process also waits for a core)\n")
-    head = f"{'mode':8s} {'flight':8s} {'seed':>4s} {'phase':8s} {'frames':>7s} {'over':>5s} "
+    print("(the compute alone: on a busy machine the process also waits for a core).")
+    print("over: frames whose compute (CPU) exceeded the 4 ms budget; late: frames over 4 ms of wall time")
+    print("whose compute was not (the thread was not running: another process or the hypervisor had the core)\n")
+    head = f"{'mode':8s} {'flight':8s} {'seed':>4s} {'phase':8s} {'frames':>7s} {'over':>5s} {'late':>5s} "
     head += f"{'p50':>7s} {'p99':>7s} {'p99.9':>8s} {'max':>7s} | {'CPU p50':>7s} {'p99':>6s} {'p99.9':>6s} {'max':>6s}"
     print(head)
     print("-" * len(head))
     for mode, flight, seed, ph, d, c in rows:
         print(
-            f"{mode:8s} {flight:8s} {seed:4d} {ph:8s} {d['frames']:7d} {d['overruns']:5d} "
+            f"{mode:8s} {flight:8s} {seed:4d} {ph:8s} {d['frames']:7d} {c.get('overruns', 0):5d} "
+            f"{d['overruns'] - c.get('overruns', 0):5d} "
             f"{_f(d['p50_ms']):>7s} {_f(d['p99_ms']):>7s} {_f(d['p999_ms']):>8s} {_f(d['max_ms'], 2):>7s} | "
             f"{_f(c.get('p50_ms')):>7s} {_f(c.get('p99_ms')):>6s} {_f(c.get('p999_ms')):>6s} "
             f"{_f(c.get('max_ms'), 2):>6s}"
