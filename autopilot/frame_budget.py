@@ -476,8 +476,8 @@ class FrameProfiler:
 
 # --------------------------------------------------------------------------- flight recorder
 # one ring record's values (FrameRecorder.RING_FIELDS)
-_R_TIME, _R_PHASE, _R_WAKE, _R_BEGIN, _R_CORE, _R_END, _R_DONE, _R_CPU, _R_MODS, _R_EVENTS = range(10)
-_R_N = 10
+_R_TIME, _R_PHASE, _R_WAKE, _R_BEGIN, _R_CORE, _R_END, _R_DONE, _R_CPU, _R_MODS, _R_EVENTS, _R_CORE_CPU = range(11)
+_R_N = 11
 
 
 class RusageLike(Protocol):
@@ -492,7 +492,7 @@ class RusageLike(Protocol):
     @property
     def ru_majflt(self) -> int: ...  # major page faults (read from disk)
     @property
-    def ru_stime(self) -> float: ...  # kernel CPU time [s] (irq work is charged to the thread too)
+    def ru_stime(self) -> float: ...  # kernel CPU time [s] (split from user time at the tick)
 
 
 def thread_rusage_reader() -> Callable[[], RusageLike]:
@@ -534,7 +534,7 @@ class FrameRecorder:
     * Every frame leaves a record in a ring of the last :attr:`ring` frames (a flat
       ``array.array``: no objects per frame, nothing for the cyclic collector): simulated time,
       phase, the loop's wake-up, compute begin, the core's end, the answer sent, the frame's work
-      done (wall clock), the compute's CPU time, and what :meth:`note_event` counted in the
+      done (wall clock), the compute's CPU time and the core's part of it, and what :meth:`note_event` counted in the
       frame's span (the collector's passes, numba compiling or loading a specialisation) and
       the number of loaded modules added (a lazy import).
     * A frame whose compute (wall or CPU) is over :attr:`slow_s` is **dumped** (all counted;
@@ -619,8 +619,10 @@ class FrameRecorder:
         self._event_kinds.clear()
 
     def core_done(self) -> None:
-        """The core's frame is computed (the answer is being sent)."""
+        """The core's frame is computed (the answer is being sent): wall and CPU time so far, so
+        that a slow frame's time splits into the core's and the send's (a system call)."""
         self._cur[_R_CORE] = self.wall_clock()
+        self._cur[_R_CORE_CPU] = self.cpu_clock() - self._c0
 
     def end(self, time_us: int, phase: str) -> tuple[FrameResult, FrameResult]:
         """The answer has been sent (CPU, then wall): account the frame; returns the wall and the
@@ -676,6 +678,8 @@ class FrameRecorder:
             "send_ms": round((r[_R_END] - r[_R_CORE]) * 1e3, 3) if r[_R_CORE] else None,
             "compute_wall_ms": round((r[_R_END] - r[_R_BEGIN]) * 1e3, 3),
             "compute_cpu_ms": round(r[_R_CPU] * 1e3, 3),
+            "core_cpu_ms": round(r[_R_CORE_CPU] * 1e3, 3) if r[_R_CORE] else None,
+            "send_cpu_ms": round((r[_R_CPU] - r[_R_CORE_CPU]) * 1e3, 3) if r[_R_CORE] else None,
             "after_ms": round((r[_R_DONE] - r[_R_END]) * 1e3, 3) if r[_R_DONE] else None,
             "modules_added": int(r[_R_MODS]),
             "events": int(r[_R_EVENTS]),
@@ -710,6 +714,7 @@ class FrameRecorder:
                 "nvcsw": r1.ru_nvcsw - r0.ru_nvcsw,
                 "minflt": r1.ru_minflt - r0.ru_minflt,
                 "majflt": r1.ru_majflt - r0.ru_majflt,
+                # the kernel's share is sampled at the scheduler's tick (4 ms): a rough split
                 "stime_ms": round((r1.ru_stime - r0.ru_stime) * 1e3, 3),
             }
         if self.steal is not None:

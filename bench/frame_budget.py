@@ -137,8 +137,10 @@ def _dump_line(d: dict[str, Any]) -> str:
     before = prev[-1] if prev else {}
     return (
         f"t{d['time_s'] - FAULT_T_S:+.3f} s ({d['phase']}): wall {d['compute_wall_ms']:.2f} CPU "
-        f"{d['compute_cpu_ms']:.2f} (core {_f(d.get('core_ms'), 2)}, send {_f(d.get('send_ms'), 2)}); "
-        f"preempted {ru.get('nivcsw', '-')}x, blocked {ru.get('nvcsw', '-')}x, kernel CPU {_f(ru.get('stime_ms'), 2)}, "
+        f"{d['compute_cpu_ms']:.2f} (core wall {_f(d.get('core_ms'), 2)} CPU {_f(d.get('core_cpu_ms'), 2)}, "
+        f"send wall {_f(d.get('send_ms'), 2)} CPU {_f(d.get('send_cpu_ms'), 2)}); "
+        f"preempted {ru.get('nivcsw', '-')}x, blocked {ru.get('nvcsw', '-')}x, "
+        f"kernel CPU (tick-sampled) {_f(ru.get('stime_ms'), 2)}, "
         f"faults {ru.get('minflt', '-')}/{ru.get('majflt', '-')}, "
         f"steal ticks {d.get('steal_ticks_since_sample', '-')}, "
         f"events {d.get('event_kinds') or '-'}, modules +{d.get('modules_added', 0)}; read {_f(d.get('read_ms'), 2)}, "

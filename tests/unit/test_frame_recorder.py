@@ -125,6 +125,7 @@ def test_a_slow_frame_is_dumped_with_its_counters_and_the_frames_before_it() -> 
     assert d["time_s"] == pytest.approx(0.024) and d["phase"] == PH_LANDING
     assert d["compute_wall_ms"] == pytest.approx(3.1) and d["compute_cpu_ms"] == pytest.approx(1.1)
     assert d["core_ms"] == pytest.approx(3.0) and d["send_ms"] == pytest.approx(0.1)
+    assert d["core_cpu_ms"] == pytest.approx(1.0) and d["send_cpu_ms"] == pytest.approx(0.1)
     assert d["rusage"] == {"nivcsw": 2, "nvcsw": 0, "minflt": 30, "majflt": 0, "stime_ms": pytest.approx(1.2)}
     assert d["steal_ticks_since_sample"] == 3
     assert d["events"] == 1 and d["event_kinds"] == ["gc"]
@@ -162,3 +163,16 @@ def test_the_event_hooks_count_a_collector_pass_and_a_numba_compile_inside_the_s
     n = dict(rec.events)
     gc.collect(0)  # hooks removed: no longer counted
     assert rec.events == n
+
+
+def test_the_dumps_kept_are_the_slowest_frames_by_cpu_and_by_wall_time() -> None:
+    clk = Clocks()
+    rec = FrameRecorder(clk.wall_clock, clk.cpu_clock, ring=2, max_dumps=4)
+    # frames 0-9 computed 2.1 .. 3.0 ms; frames 10-19 computed 0.1 ms but preempted 3 .. 12 ms
+    for k in range(10):
+        _frame(rec, clk, k, 0.0021 + 0.0001 * k)
+    for k in range(10, 20):
+        _frame(rec, clk, k, 0.0001, wait_s=0.001 * (k - 7))
+    assert rec.slow_frames == 20
+    kept = [round(d["time_s"] / 0.004) for d in rec.dumps]
+    assert kept == [8, 9, 18, 19]  # the two slowest by CPU, the two slowest by wall, in flight order
