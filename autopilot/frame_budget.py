@@ -477,7 +477,8 @@ class FrameProfiler:
 # --------------------------------------------------------------------------- flight recorder
 # one ring record's values (FrameRecorder.RING_FIELDS)
 _R_TIME, _R_PHASE, _R_WAKE, _R_BEGIN, _R_CORE, _R_END, _R_DONE, _R_CPU, _R_MODS, _R_EVENTS, _R_CORE_CPU = range(11)
-_R_N = 11
+_R_BETWEEN_CPU = 11  # CPU time from the previous frame's answer to this frame's compute begin
+_R_N = 12
 
 
 class RusageLike(Protocol):
@@ -534,9 +535,10 @@ class FrameRecorder:
     * Every frame leaves a record in a ring of the last :attr:`ring` frames (a flat
       ``array.array``: no objects per frame, nothing for the cyclic collector): simulated time,
       phase, the loop's wake-up, compute begin, the core's end, the answer sent, the frame's work
-      done (wall clock), the compute's CPU time and the core's part of it, and what :meth:`note_event` counted in the
-      frame's span (the collector's passes, numba compiling or loading a specialisation) and
-      the number of loaded modules added (a lazy import).
+      done (wall clock), the compute's CPU time and the core's part of it, the CPU time since the
+      previous frame's answer (its after-work, the collector's pass, link polls), and what
+      :meth:`note_event` counted in the frame's span (the collector's passes, numba compiling or
+      loading a specialisation) and the number of loaded modules added (a lazy import).
     * A frame whose compute (wall or CPU) is over :attr:`slow_s` is **dumped** (all counted;
       kept: the ``max_dumps // 2`` slowest by CPU time and by wall time): its record, the
       thread's counters over the compute (``rusage``: involuntary / voluntary context
@@ -588,6 +590,11 @@ class FrameRecorder:
         self.slow_frames = 0
         self.late_frames = 0  # wall over the budget, compute (CPU) not
         self.cpu_over_wall = 0  # frames whose CPU time exceeded their wall time (clock error)
+        self._c_end: float | None = None  # CPU clock when the previous frame's answer was sent
+        # the work after a frame's answer (accounting, texts, ULog, streams) delays the next
+        # frame's read: frames whose after-work took over slow_s of wall time, and the slowest
+        self.slow_after = 0
+        self._slowest_after: list[tuple[float, int, str]] = []  # min-heap (wall [s], time [us], phase)
 
     # ---- hooks
     def note_event(self, kind: str) -> None:
@@ -611,8 +618,9 @@ class FrameRecorder:
     def begin(self) -> None:
         """The frame's HIL_SENSOR has been read: the compute starts (wall, then CPU)."""
         self._w0 = w0 = self.wall_clock()
-        self._c0 = self.cpu_clock()
+        self._c0 = c0 = self.cpu_clock()
         self._cur[_R_BEGIN] = w0
+        self._cur[_R_BETWEEN_CPU] = c0 - self._c_end if self._c_end is not None else -1.0
         self._ru0 = self.rusage() if self.rusage is not None else None
         self._mods0 = self.modules() if self.modules is not None else 0
         self._events0 = self._events_total
@@ -628,7 +636,7 @@ class FrameRecorder:
         """The answer has been sent (CPU, then wall): account the frame; returns the wall and the
         CPU budgets' results (telemetry uses the wall one: what the vehicle sees; overruns are the
         CPU one's)."""
-        c1 = self.cpu_clock()
+        self._c_end = c1 = self.cpu_clock()
         w1 = self.wall_clock()
         wall_s = max(0.0, w1 - self._w0)
         cpu_s = max(0.0, c1 - self._c0)
@@ -660,7 +668,15 @@ class FrameRecorder:
         """The frame's work after its answer (accounting, texts, log, streams) is done: the
         record goes into the ring."""
         cur = self._cur
-        cur[_R_DONE] = self.wall_clock()
+        cur[_R_DONE] = w = self.wall_clock()
+        after = w - cur[_R_END]
+        if after > self.slow_s:
+            self.slow_after += 1
+            item = (after, int(cur[_R_TIME]), PHASES[int(cur[_R_PHASE])] if cur[_R_PHASE] >= 0 else "?")
+            if len(self._slowest_after) < WORST_KEPT:
+                heapq.heappush(self._slowest_after, item)
+            elif after > self._slowest_after[0][0]:
+                heapq.heapreplace(self._slowest_after, item)
         i = (self._k % self.ring) * _R_N
         self._buf[i : i + _R_N] = cur
         self._k += 1
@@ -681,6 +697,8 @@ class FrameRecorder:
             "core_cpu_ms": round(r[_R_CORE_CPU] * 1e3, 3) if r[_R_CORE] else None,
             "send_cpu_ms": round((r[_R_CPU] - r[_R_CORE_CPU]) * 1e3, 3) if r[_R_CORE] else None,
             "after_ms": round((r[_R_DONE] - r[_R_END]) * 1e3, 3) if r[_R_DONE] else None,
+            # the CPU time since the previous answer: its after-work, the collector, link polls
+            "between_cpu_ms": round(r[_R_BETWEEN_CPU] * 1e3, 3) if r[_R_BETWEEN_CPU] >= 0 else None,
             "modules_added": int(r[_R_MODS]),
             "events": int(r[_R_EVENTS]),
         }
@@ -731,13 +749,19 @@ class FrameRecorder:
         return [kept[k] for k in sorted(kept)]
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready: the counts (slow, late, CPU over wall, events) and the dumps."""
+        """JSON-ready: the counts (slow, late, CPU over wall, events, after-work over
+        :attr:`slow_s` of wall time and the slowest of it) and the dumps."""
         return {
             "slow_ms": self.slow_s * 1e3,
             "frames": self._k,
             "slow_frames": self.slow_frames,
             "late_frames": self.late_frames,
             "cpu_over_wall_frames": self.cpu_over_wall,
+            "slow_after_frames": self.slow_after,
+            "slowest_after": [
+                {"after_ms": round(a * 1e3, 3), "time_s": t * 1e-6, "phase": ph}
+                for a, t, ph in sorted(self._slowest_after, reverse=True)
+            ],
             "events": dict(self.events),
             "dumps": self.dumps,
         }

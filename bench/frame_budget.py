@@ -144,7 +144,8 @@ def _dump_line(d: dict[str, Any]) -> str:
         f"faults {ru.get('minflt', '-')}/{ru.get('majflt', '-')}, "
         f"steal ticks {d.get('steal_ticks_since_sample', '-')}, "
         f"events {d.get('event_kinds') or '-'}, modules +{d.get('modules_added', 0)}; read {_f(d.get('read_ms'), 2)}, "
-        f"idle before {_f(d.get('idle_ms'), 2)}, previous frame's work after its answer {_f(before.get('after_ms'), 2)}"
+        f"idle before {_f(d.get('idle_ms'), 2)}, CPU since the previous answer {_f(d.get('between_cpu_ms'), 2)}, "
+        f"previous frame's work after its answer {_f(before.get('after_ms'), 2)}"
     )
 
 
@@ -154,7 +155,15 @@ def recorder_lines(tag: str, rec: dict[str, Any], n: int = 6) -> list[str]:
         return []
     out = [
         f"{tag}: recorder: {rec['slow_frames']} frames over {rec['slow_ms']:g} ms (wall or CPU), late "
-        f"{rec['late_frames']}, CPU > wall {rec['cpu_over_wall_frames']}, events in the run {rec['events'] or '-'}"
+        f"{rec['late_frames']}, CPU > wall {rec['cpu_over_wall_frames']}, events in the run {rec['events'] or '-'}; "
+        f"work after the answer over {rec['slow_ms']:g} ms (wall) {rec.get('slow_after_frames', '-')}, slowest "
+        + (
+            ", ".join(
+                f"{a['after_ms']:.2f} ms at {a['time_s'] - FAULT_T_S:+.3f} s ({a['phase']})"
+                for a in rec.get("slowest_after", [])[:3]
+            )
+            or "-"
+        )
     ]
     dumps = rec.get("dumps", [])
     by_cpu = sorted(dumps, key=lambda d: -d["compute_cpu_ms"])[:n]

@@ -112,6 +112,15 @@ def test_free_running_hover_and_half_effectiveness_loss(tmp_path: Path) -> None:
     assert budget["frames"] + link["skipped_frames"] == link["frames"]
     assert budget["frames"] >= free["on_time"]
     assert {"nominal", "partial"} <= set(budget["phases"])
+    # one span on both clocks: the CPU budget counts the same frames, and the flight recorder
+    # saw them all; a frame is late (wall over budget) or over (CPU over budget), never both
+    # counted as late; its dumps are frames over its threshold, with the frames before them
+    cpu, fr_rec = ap["frame_budget_cpu"], ap["frame_recorder"]
+    assert cpu["frames"] == budget["frames"] == fr_rec["frames"]
+    assert fr_rec["late_frames"] + cpu["overruns"] >= budget["overruns"] >= fr_rec["late_frames"]
+    for d in fr_rec["dumps"]:
+        assert max(d["compute_wall_ms"], d["compute_cpu_ms"]) > fr_rec["slow_ms"], d
+        assert all(p["time_s"] < d["time_s"] for p in d["previous"]), d
 
     # the frame budget over MAVLink: FRAME_MAX once a (simulated) second, SYS_STATUS.load
     fm = np.array([v for _, v in rec.frame_max])

@@ -130,6 +130,7 @@ def test_a_slow_frame_is_dumped_with_its_counters_and_the_frames_before_it() -> 
     assert d["steal_ticks_since_sample"] == 3
     assert d["events"] == 1 and d["event_kinds"] == ["gc"]
     assert d["idle_ms"] == pytest.approx(3.0)
+    assert d["between_cpu_ms"] == pytest.approx(0.2)  # the previous frame's after-work
     # the ring keeps the last 4 frames, oldest first
     assert [p["time_s"] for p in d["previous"]] == pytest.approx([0.008, 0.012, 0.016, 0.02])
     assert all(p["compute_cpu_ms"] == pytest.approx(0.3) for p in d["previous"])
@@ -176,3 +177,21 @@ def test_the_dumps_kept_are_the_slowest_frames_by_cpu_and_by_wall_time() -> None
     assert rec.slow_frames == 20
     kept = [round(d["time_s"] / 0.004) for d in rec.dumps]
     assert kept == [8, 9, 18, 19]  # the two slowest by CPU, the two slowest by wall, in flight order
+
+
+def test_work_after_the_answer_over_the_threshold_is_counted_with_its_frame() -> None:
+    clk = Clocks()
+    rec = _recorder(clk)
+    _frame(rec, clk, 0, 0.0003)
+    rec.wake(clk.wall)
+    rec.begin()
+    clk.run(0.0003)
+    rec.core_done()
+    rec.end(FRAME_US, PH_LANDING)
+    clk.run(0.0025)  # e.g. a log write after the answer: the next frame's read waits
+    rec.done()
+    summary = rec.summary()
+    assert summary["slow_frames"] == 0 and summary["slow_after_frames"] == 1
+    (worst,) = summary["slowest_after"]
+    assert worst["after_ms"] == pytest.approx(2.5) and worst["time_s"] == pytest.approx(0.004)
+    assert worst["phase"] == PH_LANDING
