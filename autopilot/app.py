@@ -65,6 +65,7 @@ from ftc_common.blas import one_blas_thread
 from ftc_common.gc_pacing import GcPacer
 from ftc_common.messages import ActuatorCommand
 from ftc_common.px4 import API_PORT, GCS_PORT, SIM_PORT, Px4Mode
+from ftc_common.rt_sched import apply_rt_priority, rt_priority_error
 from ftc_common.tlog import TlogWriter
 from ftc_common.vehicle import VehicleFileError, load_vehicle
 
@@ -100,6 +101,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--gcs-bind", type=int, default=0, help="local port of the GCS link (0 = ephemeral, as PX4)")
     ap.add_argument("--api-bind", type=int, default=0, help="local port of the API link (0 = ephemeral)")
     ap.add_argument("--speed", type=float, default=1.0, help="simulation speed factor (for link-loss timing)")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="--speed > 0 only: fly the frames at SCHED_FIFO priority N (1-99), from the first frame on, so that they "
+        "keep their deadlines on a busy machine (needs root or CAP_SYS_NICE; default 0; ftc_common/rt_sched.py)",
+    )
     ap.add_argument(
         "--params",
         type=Path,
@@ -311,6 +320,7 @@ class AutopilotProcess:
             else FrameProfiler(time.thread_time, time.perf_counter, _thread_sys_faults)
         )
         self._switch_us: int | None = None  # simulated time of the switch to a spin controller
+        self.rt_priority = int(getattr(args, "rt_priority", 0))
         self._reached_resend: tuple[int, int, int] | None = None  # (seq, resends left, next time [us])
 
     def _save_params(self, name: str, value: float | int) -> None:
@@ -446,6 +456,9 @@ class AutopilotProcess:
 
     def run(self) -> None:
         self._prepare()
+        rt_refused = apply_rt_priority(self.rt_priority)  # the frames only (warm-up, plans before it)
+        if rt_refused is not None:
+            print(f"autopilot: WARNING: {rt_refused}", file=sys.stderr, flush=True)
         sim = self.sim
         link_fds = [link.filenos() for link in self.links]
         sim_fd = sim.fileno()
@@ -702,6 +715,10 @@ def mission_path(mission: Path | None, param_file: Path | None) -> Path | None:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="autopilot: %(message)s")
+    rt_err = rt_priority_error(args.rt_priority, paced=args.speed > 0)
+    if rt_err is not None:
+        print(f"autopilot: {rt_err}", file=sys.stderr)
+        return 2
     one_blas_thread()
     try:
         proc = AutopilotProcess(args)

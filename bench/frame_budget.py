@@ -24,6 +24,7 @@ the idle wait: what delays the next frame's read) with their stage breakdown; th
 CSV of every frame stay in DIR.
 
     python bench/frame_budget.py [--seeds 1] [--speed 1] [--modes lockstep,free] [--set NAME=V] [--profile DIR]
+        [--rt-priority N]
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ def fly(
     sets: tuple[str, ...],
     workdir: Path,
     profile_dir: Path | None = None,
+    rt_priority: int = 0,
 ) -> dict[str, Any]:
     """One flight; returns the autopilot's and the simulator's summaries and the wall time
     (``profile_dir``: the autopilot's ``--profile-frames`` file goes there, and its report into
@@ -67,6 +69,9 @@ def fly(
     if mode == "free":
         sim_args = ("--lockstep", "off", *sim_args)
     ap_args: tuple[str, ...] = ("--summary-out", str(ap_json))
+    if rt_priority:
+        sim_args += ("--rt-priority", str(rt_priority))
+        ap_args += ("--rt-priority", str(rt_priority))
     prof_json = None
     if profile_dir is not None:
         prof_json = profile_dir / f"profile_{flight}_{mode}_{seed}.json"
@@ -186,6 +191,13 @@ def main() -> None:
     ap.add_argument("--flights", default="partial,complete", help="comma list of partial, complete")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=V", help="autopilot parameter (repeatable)")
     ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="free-running: both processes at SCHED_FIFO priority N (their --rt-priority; needs root)",
+    )
+    ap.add_argument(
         "--profile",
         type=Path,
         default=None,
@@ -208,7 +220,8 @@ def main() -> None:
             for flight in flights:
                 for seed in range(1, args.seeds + 1):
                     try:
-                        r = fly(flight, mode, seed, args.speed, tuple(args.set), Path(tmp), args.profile)
+                        rt = args.rt_priority if mode == "free" else 0
+                        r = fly(flight, mode, seed, args.speed, tuple(args.set), Path(tmp), args.profile, rt)
                     except AssertionError as e:  # e.g. a takeoff that timed out: say so, go on
                         extras.append(f"{mode:8s} {flight:8s} seed {seed}: flight failed: {e}")
                         continue
@@ -244,7 +257,10 @@ def main() -> None:
                     extras += recorder_lines(f"{mode:8s} {flight:8s} seed {seed}", r["ap"].get("frame_recorder", {}))
                     extras += profile_lines(f"{mode:8s} {flight:8s} seed {seed}", r["profile"])
 
-    print(f"\nFrame compute [ms] vs the 4 ms budget (free-running at --speed {args.speed:g}; set {args.set or '-'})\n")
+    rt = f"; free-running at SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
+    print(
+        f"\nFrame compute [ms] vs the 4 ms budget (free-running at --speed {args.speed:g}; set {args.set or '-'}{rt})\n"
+    )
     print("One span per frame, from its HIL_SENSOR read to its HIL_ACTUATOR_CONTROLS sent, on two clocks:")
     print("wall: the frame's wall time (what the vehicle sees); CPU: the autopilot thread's CPU time in it")
     print("(the compute alone: on a busy machine the process also waits for a core).")

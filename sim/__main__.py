@@ -12,6 +12,7 @@ from types import FrameType
 
 from ftc_common.blas import one_blas_thread
 from ftc_common.px4 import SIM_PORT
+from ftc_common.rt_sched import apply_rt_priority, rt_priority_error
 from ftc_common.vehicle import VehicleFileError, load_vehicle
 from sim.config import GpsConfig, SimConfig, WindConfig, load_scenario
 from sim.faults import FaultSpecError, ScheduledFault, parse_fault_spec
@@ -35,6 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
         "one on the motors; late and missing commands are counted in the summary)",
     )
     ap.add_argument("--seed", type=int, default=0, help="seed of the one random generator")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="free-running only: run at SCHED_FIFO priority N (1-99) so that frames keep their deadlines on a "
+        "busy machine (needs root or CAP_SYS_NICE; default 0: the normal scheduler; ftc_common/rt_sched.py)",
+    )
     ap.add_argument(
         "--fault",
         action="append",
@@ -80,6 +89,9 @@ def main(argv: list[str] | None = None) -> int:
             f"--lockstep off needs 0 < --speed <= {MAX_FREE_SPEED:g} (got {args.speed:g}; 0 = as fast as possible "
             "exists only in lockstep, where the simulator waits for the autopilot)"
         )
+    rt_err = rt_priority_error(args.rt_priority, paced=not lockstep, needs="--lockstep off")
+    if rt_err is not None:
+        return _fail(rt_err)
     if args.duration is not None and not args.duration > 0:
         return _fail("--duration must be positive")
     if args.control_port is not None and not 0 <= args.control_port <= 65535:
@@ -144,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{len(faults)} scheduled fault(s); waiting for the autopilot",
         flush=True,
     )
+    rt_refused = apply_rt_priority(args.rt_priority)  # after the warm-up: compiling is not real-time work
+    if rt_refused is not None:
+        print(f"sim: WARNING: {rt_refused}", flush=True)
     try:
         reason = server.run()
     finally:
