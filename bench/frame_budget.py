@@ -24,6 +24,7 @@ the idle wait: what delays the next frame's read) with their stage breakdown; th
 CSV of every frame stay in DIR.
 
     python bench/frame_budget.py [--seeds 1] [--speed 1] [--modes lockstep,free] [--set NAME=V] [--profile DIR]
+        [--rt-priority N]
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ def fly(
     sets: tuple[str, ...],
     workdir: Path,
     profile_dir: Path | None = None,
+    rt_priority: int = 0,
 ) -> dict[str, Any]:
     """One flight; returns the autopilot's and the simulator's summaries and the wall time
     (``profile_dir``: the autopilot's ``--profile-frames`` file goes there, and its report into
@@ -67,6 +69,9 @@ def fly(
     if mode == "free":
         sim_args = ("--lockstep", "off", *sim_args)
     ap_args: tuple[str, ...] = ("--summary-out", str(ap_json))
+    if rt_priority:
+        sim_args += ("--rt-priority", str(rt_priority))
+        ap_args += ("--rt-priority", str(rt_priority))
     prof_json = None
     if profile_dir is not None:
         prof_json = profile_dir / f"profile_{flight}_{mode}_{seed}.json"
@@ -130,6 +135,48 @@ def profile_lines(tag: str, prof: dict[str, Any], n: int = 3) -> list[str]:
     return out
 
 
+def _dump_line(d: dict[str, Any]) -> str:
+    """One dumped frame of the autopilot's flight recorder [ms]."""
+    ru = d.get("rusage", {})
+    prev = d.get("previous", [])
+    before = prev[-1] if prev else {}
+    return (
+        f"t{d['time_s'] - FAULT_T_S:+.3f} s ({d['phase']}): wall {d['compute_wall_ms']:.2f} CPU "
+        f"{d['compute_cpu_ms']:.2f} (core wall {_f(d.get('core_ms'), 2)} CPU {_f(d.get('core_cpu_ms'), 2)}, "
+        f"send wall {_f(d.get('send_ms'), 2)} CPU {_f(d.get('send_cpu_ms'), 2)}); "
+        f"preempted {ru.get('nivcsw', '-')}x, blocked {ru.get('nvcsw', '-')}x, "
+        f"kernel CPU (tick-sampled) {_f(ru.get('stime_ms'), 2)}, "
+        f"faults {ru.get('minflt', '-')}/{ru.get('majflt', '-')}, "
+        f"steal ticks {d.get('steal_ticks_since_sample', '-')}, "
+        f"events {d.get('event_kinds') or '-'}, modules +{d.get('modules_added', 0)}; read {_f(d.get('read_ms'), 2)}, "
+        f"idle before {_f(d.get('idle_ms'), 2)}, CPU since the previous answer {_f(d.get('between_cpu_ms'), 2)}, "
+        f"previous frame's work after its answer {_f(before.get('after_ms'), 2)}"
+    )
+
+
+def recorder_lines(tag: str, rec: dict[str, Any], n: int = 6) -> list[str]:
+    """The flight recorder's counts and its slowest dumped frames (by CPU, then by wall)."""
+    if not rec:
+        return []
+    out = [
+        f"{tag}: recorder: {rec['slow_frames']} frames over {rec['slow_ms']:g} ms (wall or CPU), late "
+        f"{rec['late_frames']}, CPU > wall {rec['cpu_over_wall_frames']}, events in the run {rec['events'] or '-'}; "
+        f"work after the answer over {rec['slow_ms']:g} ms (wall) {rec.get('slow_after_frames', '-')}, slowest "
+        + (
+            ", ".join(
+                f"{a['after_ms']:.2f} ms at {a['time_s'] - FAULT_T_S:+.3f} s ({a['phase']})"
+                for a in rec.get("slowest_after", [])[:3]
+            )
+            or "-"
+        )
+    ]
+    dumps = rec.get("dumps", [])
+    by_cpu = sorted(dumps, key=lambda d: -d["compute_cpu_ms"])[:n]
+    by_wall = sorted((d for d in dumps if d not in by_cpu), key=lambda d: -d["compute_wall_ms"])[: max(0, n - 3)]
+    out += [f"{tag}:   {_dump_line(d)}" for d in (*by_cpu, *by_wall)]
+    return out
+
+
 def _f(x: object, nd: int = 3) -> str:
     if not isinstance(x, int | float) or (isinstance(x, float) and math.isnan(x)):
         return "-"
@@ -143,6 +190,13 @@ def main() -> None:
     ap.add_argument("--modes", default="lockstep,free", help="comma list of lockstep, free")
     ap.add_argument("--flights", default="partial,complete", help="comma list of partial, complete")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=V", help="autopilot parameter (repeatable)")
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="free-running: both processes at SCHED_FIFO priority N (their --rt-priority; needs root)",
+    )
     ap.add_argument(
         "--profile",
         type=Path,
@@ -166,7 +220,8 @@ def main() -> None:
             for flight in flights:
                 for seed in range(1, args.seeds + 1):
                     try:
-                        r = fly(flight, mode, seed, args.speed, tuple(args.set), Path(tmp), args.profile)
+                        rt = args.rt_priority if mode == "free" else 0
+                        r = fly(flight, mode, seed, args.speed, tuple(args.set), Path(tmp), args.profile, rt)
                     except AssertionError as e:  # e.g. a takeoff that timed out: say so, go on
                         extras.append(f"{mode:8s} {flight:8s} seed {seed}: flight failed: {e}")
                         continue
@@ -199,18 +254,26 @@ def main() -> None:
                         )
                     line += f"; crashed {r['sim'].get('crashed', '-')}"
                     extras.append(line)
+                    extras += recorder_lines(f"{mode:8s} {flight:8s} seed {seed}", r["ap"].get("frame_recorder", {}))
                     extras += profile_lines(f"{mode:8s} {flight:8s} seed {seed}", r["profile"])
 
-    print(f"\nFrame compute [ms] vs the 4 ms budget (free-running at --speed {args.speed:g}; set {args.set or '-'})\n")
+    rt = f"; free-running at SCHED_FIFO {args.rt_priority}" if args.rt_priority else ""
+    print(
+        f"\nFrame compute [ms] vs the 4 ms budget (free-running at --speed {args.speed:g}; set {args.set or '-'}{rt})\n"
+    )
+    print("One span per frame, from its HIL_SENSOR read to its HIL_ACTUATOR_CONTROLS sent, on two clocks:")
     print("wall: the frame's wall time (what the vehicle sees); CPU: the autopilot thread's CPU time in it")
-    print("(the compute alone: on a busy machine the process also waits for a core)\n")
-    head = f"{'mode':8s} {'flight':8s} {'seed':>4s} {'phase':8s} {'frames':>7s} {'over':>5s} "
+    print("(the compute alone: on a busy machine the process also waits for a core).")
+    print("over: frames whose compute (CPU) exceeded the 4 ms budget; late: frames over 4 ms of wall time")
+    print("whose compute was not (the thread was not running: another process or the hypervisor had the core)\n")
+    head = f"{'mode':8s} {'flight':8s} {'seed':>4s} {'phase':8s} {'frames':>7s} {'over':>5s} {'late':>5s} "
     head += f"{'p50':>7s} {'p99':>7s} {'p99.9':>8s} {'max':>7s} | {'CPU p50':>7s} {'p99':>6s} {'p99.9':>6s} {'max':>6s}"
     print(head)
     print("-" * len(head))
     for mode, flight, seed, ph, d, c in rows:
         print(
-            f"{mode:8s} {flight:8s} {seed:4d} {ph:8s} {d['frames']:7d} {d['overruns']:5d} "
+            f"{mode:8s} {flight:8s} {seed:4d} {ph:8s} {d['frames']:7d} {c.get('overruns', 0):5d} "
+            f"{d['overruns'] - c.get('overruns', 0):5d} "
             f"{_f(d['p50_ms']):>7s} {_f(d['p99_ms']):>7s} {_f(d['p999_ms']):>8s} {_f(d['max_ms'], 2):>7s} | "
             f"{_f(c.get('p50_ms')):>7s} {_f(c.get('p99_ms')):>6s} {_f(c.get('p999_ms')):>6s} "
             f"{_f(c.get('max_ms'), 2):>6s}"
