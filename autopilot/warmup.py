@@ -9,14 +9,17 @@ the MPC's OSQP set-up) would each hold the motors for that long. A flight comput
 before it flies; so does the autopilot process, before its first packet to the simulator (the
 free-running simulator's clock starts with that packet).
 
-A first run compiles about 20 s of CPU time of kernels, one after the other (numba compiles on
+A first run compiles about 30 s of CPU time of kernels, one after the other (numba compiles on
 one thread). ``warm_up(model, parallel=True)`` (the autopilot process) splits that in two when
 the cache is cold and the machine has a core to spare (see :func:`start_helper`): a forked
-helper process compiles the rotor fault detector's, the spin-up planner's and Hildreth's kernels
-into numba's on-disk cache (:func:`_compile_part_b`) while this process compiles the rest; then
-this process runs the whole warm-up as before and loads the helper's kernels from the cache. The
-kernels and what they compute are the same either way (the cache holds what a compile here would
-give); a helper that fails only costs its time (this process compiles what is missing itself).
+helper process compiles the rotor fault detector's, the spin-up planner's and the spinning
+controller's frame kernels into numba's on-disk cache (:func:`_compile_part_b`) while this
+process compiles the rest (:func:`_warm_part_a`: Hildreth's kernel and the spinning frame's
+second kernel first, which the helper then finds in the cache, then the frame path; the two
+halves about 16 and 17 s of CPU); then this process runs the whole warm-up as before and loads
+the helper's kernels from the cache. The kernels and what they compute are the same either way
+(the cache holds what a compile here would give); a helper that fails only costs its time (this
+process compiles what is missing itself).
 """
 
 from __future__ import annotations
@@ -36,7 +39,14 @@ from autopilot.core import Autopilot
 from autopilot.estimator import PositionEstimator, PositionNoise
 from autopilot.fdi import FdiConfig, RotorFaultDetector, _fdi_kernel
 from autopilot.ftc.hildreth import hildreth_qp
-from autopilot.ftc.spin_controller import SpinConfig, SpinController, _force_model, _frame_step, _rotor_commands
+from autopilot.ftc.spin_controller import (
+    SpinConfig,
+    SpinController,
+    _command_step,
+    _force_model,
+    _frame_step,
+    _rotor_commands,
+)
 from autopilot.ftc.spinup_plan import _step, hover_forces
 from autopilot.params import ParamStore
 from ftc_common.messages import GpsFix, ImuFrame
@@ -59,7 +69,10 @@ def _cached(kernels: tuple[object, ...]) -> bool | None:
 def _compile_part_b(model: VehicleParams) -> None:
     """What the helper compiles: the rotor fault detector (in the air) and the spin-up planner's
     model step and motor model (the planning and the rehearsal of a loss, :meth:`Autopilot.prepare_spin`),
-    Hildreth's kernel and the spinning controller's frame kernels; on scratch objects."""
+    Hildreth's kernel and the spinning controller's frame kernels; on scratch objects. Hildreth's
+    and the second spinning-frame kernel (:func:`_warm_spin_command`) come last: the autopilot
+    process compiles them first in its half (:func:`_warm_part_a`), so that the helper loads them
+    from the cache by then."""
     n = model.n_rotors
     det = RotorFaultDetector(model, FdiConfig())
     w = (model.hover_speed_rad_s,) * n
@@ -124,10 +137,11 @@ def start_helper(
     return proc
 
 
-def warm_up(model: VehicleParams, parallel: bool = False) -> None:
+def warm_up(model: VehicleParams, parallel: bool = False, need_free_core: bool = True) -> None:
     """``parallel``: with a cold cache, compile part of the kernels in a forked helper process
     meanwhile (see the module's docstring; only where this process may fork: no threads of its
-    own that hold locks, e.g. the autopilot process before its links start).
+    own that hold locks, e.g. the autopilot process before its links start; ``need_free_core``:
+    as :func:`start_helper`'s, False for a benchmark of the split on a busy machine).
 
     Run the frame path (a scratch autopilot core on synthetic sensor frames, the control
     cascade), the position filter's kernels (GPS and baro fused), the allocator (nominal and partial), the rotor fault
@@ -135,7 +149,7 @@ def warm_up(model: VehicleParams, parallel: bool = False) -> None:
     and solves) on scratch objects for ``model``; nothing of the flight's state is touched. The
     planned spin-up is not run here: planning once costs more than a second of wall time (its
     cost at the switch is what the frame budget reports)."""
-    helper = start_helper(model) if parallel else None
+    helper = start_helper(model, need_free_core=need_free_core) if parallel else None
     if helper is not None:
         print("autopilot: compiling the flight kernels (numba, once: they are cached), in two processes", flush=True)
         t0 = time.perf_counter()
@@ -176,8 +190,30 @@ def _warm_spin_frame(model: VehicleParams) -> None:
         spin.update(st, land, 0.004)
 
 
+def _warm_spin_command(model: VehicleParams) -> None:
+    """The spinning MPC frame's second kernel (after the QP: the first move, its clipping, the
+    force model and the rotor commands, :func:`~autopilot.ftc.spin_controller._command_step`)
+    called as :meth:`SpinController.update` calls it, on a scratch controller after a loss of
+    rotor 1, in both of its modes (the slow-spin limit or not)."""
+    if model.n_rotors != 4:
+        return
+    spin = SpinController(model, (0,), SpinConfig(spinup_plan=False))
+    eta = np.zeros(spin.mpc.n_eta)
+    for slow in (False, True):
+        _command_step(
+            spin._l0 @ eta, eta, spin._u_prev, spin._lims, slow, spin._f_bar, spin._f_hat, 0.1, spin._ctrl_idx,
+            spin._failed_idx, model.thrust_coeff_n_s2, model.rotor_speed_min_rad_s, model.rotor_speed_max_rad_s,
+            spin._forces, spin._speeds,
+        )  # fmt: skip
+
+
 def _warm_part_a(model: VehicleParams) -> None:
-    """The frame path on a scratch core and the allocator (this process's part of a cold compile)."""
+    """This process's part of a cold compile: first two kernels of the failure controllers that
+    the helper's part also runs, later (it then loads them from the cache: the halves' CPU
+    balanced, :func:`warm_up`), then the frame path on a scratch core and the allocator."""
+    # Hildreth's kernel (FTC_MPC_SOLVER 1, settable in flight): a constrained 2-variable QP
+    hildreth_qp(np.eye(2), np.array([-1.0, -1.0]), np.eye(2), np.array([0.5, 0.5]))
+    _warm_spin_command(model)
     # the frame path on a scratch core: estimator (both filters), sensor checks, commander
     ap = Autopilot(model, ParamStore())
     for k in range(2 * WARM_FRAMES):

@@ -12,7 +12,14 @@ Run: ``python bench/startup.py [--no-cold] [--demo]``. Prints:
    "cold" with an empty numba cache (``NUMBA_CACHE_DIR``) and spin-up plan store
    (``FTC_PLAN_CACHE``), "warm" with both kept from the cold run;
 2. with ``--demo``: ``ftc demo`` itself, cold and warm, wall seconds to its first action
-   (the processes started and ready) and in all.
+   (the processes started and ready) and in all;
+3. with ``--kernels`` (instead of 1 and 2): where a cold compile goes, per numba kernel, in each
+   process (the autopilot's warm-up in one process, no helper, and its failure controllers; the
+   simulator's warm-up): CPU seconds per compiled function (its signatures summed; ``self``
+   without the functions it calls that compiled inside it, ``with callees`` including them;
+   a callee compiles once per process, then each caller links and optimises it again, in its
+   ``self``), numba's own (numpy overloads, ``numba.*``) summed per module, and what the warm-up
+   cost outside compiles (imports, cache, scratch objects).
 
 Wall times are inflated by the machine's load (printed with the table); compare CPU columns
 and ratios measured in one run.
@@ -23,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -84,6 +92,55 @@ else:
 print(json.dumps(out), flush=True)
 """
 
+# one process's cold warm-up with numba's compile events recorded: one JSON line
+# {"total": cpu_s, "rows": [[function, n_signatures, self_cpu_s, with_callees_cpu_s], ...]}
+KERNEL_PROBE = r"""
+import json, sys, time
+import numba.core.event as ev
+which = sys.argv[1]
+rows = {}
+stack = []
+class Rec(ev.Listener):
+    def on_start(self, e):
+        stack.append([time.process_time(), 0.0])
+    def on_end(self, e):
+        t0, inner = stack.pop()
+        dt = time.process_time() - t0
+        if stack:
+            stack[-1][1] += dt
+        f = e.data["dispatcher"].py_func
+        name = f"{f.__module__}.{f.__qualname__}"
+        r = rows.setdefault(name, [0, 0.0, 0.0])
+        r[0] += 1
+        r[1] += dt - inner
+        r[2] += dt
+ev.register("numba:compile", Rec())
+from ftc_common.blas import one_blas_thread
+from ftc_common.vehicle import load_vehicle
+one_blas_thread()
+model = load_vehicle("eth")
+if which == "autopilot":
+    from autopilot.core import Autopilot
+    from autopilot.params import ParamStore
+    from autopilot.plan_cache import DiskPlanCache, default_dir
+    from autopilot.warmup import warm_up
+    c0 = time.process_time()
+    warm_up(model, parallel=False)
+    for _ in Autopilot(model, ParamStore()).prepare_spin(DiskPlanCache(default_dir())):
+        pass
+elif which in ("part-a", "part-b"):
+    from autopilot.warmup import _compile_part_b, _warm_part_a
+    c0 = time.process_time()
+    (_warm_part_a if which == "part-a" else _compile_part_b)(model)
+else:
+    from sim.config import SimConfig
+    from sim.simulator import Simulator, warm_up
+    c0 = time.process_time()
+    warm_up(Simulator(model, SimConfig(), 1))
+total = time.process_time() - c0
+print(json.dumps({"total": total, "rows": [[k, *v] for k, v in rows.items()]}), flush=True)
+"""
+
 
 def probe(which: str, env: dict[str, str], *args: str) -> dict[str, list[float]]:
     res = subprocess.run(
@@ -94,6 +151,57 @@ def probe(which: str, env: dict[str, str], *args: str) -> dict[str, list[float]]
         raise RuntimeError(f"probe {which} failed: {res.stderr[-2000:]}")
     data: dict[str, list[float]] = json.loads(lines[-1])
     return data
+
+
+def kernel_table(env: dict[str, str], tmp: Path, min_s: float = 0.05) -> None:
+    """Print where a cold compile goes, per kernel, in each process (``--kernels``)."""
+    print()
+    print("| process | kernel (numba-compiled function) | signatures | self CPU [s] | with callees [s] |")
+    print("|---|---|---|---|---|")
+    for which in ("autopilot", "sim"):
+        env_k = dict(env)
+        env_k["NUMBA_CACHE_DIR"] = str(tmp / f"numba-kernels-{which}")
+        env_k["FTC_PLAN_CACHE"] = str(tmp / f"plans-kernels-{which}")
+        res = subprocess.run(
+            [sys.executable, "-c", KERNEL_PROBE, which], env=env_k, capture_output=True, text=True, check=False
+        )
+        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+        if res.returncode != 0 or not lines:
+            raise RuntimeError(f"kernel probe {which} failed: {res.stderr[-2000:]}")
+        data = json.loads(lines[-1])
+        rows = data["rows"]
+        own = [r for r in rows if not r[0].startswith(("numba.", "numpy."))]
+        lib = [r for r in rows if r[0].startswith(("numba.", "numpy."))]
+        compiled = sum(r[2] for r in rows)
+        small = [r for r in own if r[2] < min_s]
+        for name, n, self_s, incl_s in sorted(own, key=lambda r: -r[2]):
+            if self_s >= min_s:
+                print(f"| {which} | `{name}` | {n} | {self_s:.2f} | {incl_s:.2f} |")
+        if small:
+            print(
+                f"| {which} | {len(small)} more kernels under {min_s} s each | {sum(r[1] for r in small)} |"
+                f" {sum(r[2] for r in small):.2f} | |"
+            )
+        lib_s = sum(r[2] for r in lib)
+        print(
+            f"| {which} | numba's own ({len(lib)} numpy/numba functions) | {sum(r[1] for r in lib)} | {lib_s:.2f} | |"
+        )
+        outside = data["total"] - compiled
+        print(f"| {which} | outside compiles (cache, scratch objects, solver set-ups) | | {outside:.2f} | |")
+        print(f"| {which} | **warm-up in all, one process** | {sum(r[1] for r in rows)} | **{data['total']:.2f}** | |")
+    # the split of a cold start: each half alone in a fresh process (what both compile counted in both)
+    for which, what in (("part-a", "the autopilot process's half"), ("part-b", "the helper's half")):
+        env_k = dict(env)
+        env_k["NUMBA_CACHE_DIR"] = str(tmp / f"numba-kernels-{which}")
+        res = subprocess.run(
+            [sys.executable, "-c", KERNEL_PROBE, which], env=env_k, capture_output=True, text=True, check=False
+        )
+        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+        if res.returncode != 0 or not lines:
+            raise RuntimeError(f"kernel probe {which} failed: {res.stderr[-2000:]}")
+        data = json.loads(lines[-1])
+        n = sum(r[1] for r in data["rows"])
+        print(f"| autopilot, cold split | {what} (`{which}` alone) | {n} | {data['total']:.2f} | |")
 
 
 def short_tlog(env: dict[str, str], out: Path) -> Path:
@@ -108,8 +216,10 @@ def short_tlog(env: dict[str, str], out: Path) -> Path:
     return out / "f.tlog"
 
 
-def demo_run(env: dict[str, str], out: Path) -> tuple[float, float]:
-    """``ftc demo``: wall seconds to its first action (taking off) and in all."""
+def demo_run(env: dict[str, str], out: Path) -> tuple[float, float, float]:
+    """``ftc demo``: wall seconds to its first action (taking off) and in all, and the CPU seconds
+    of all its processes (the ground station, the simulator, the autopilot and its helper)."""
+    ch0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs_tools.cli", "demo", "--out", str(out)],
@@ -123,17 +233,25 @@ def demo_run(env: dict[str, str], out: Path) -> tuple[float, float]:
         if "taking off" in line and first != first:
             first = time.monotonic() - t0
     proc.wait()
-    return first, time.monotonic() - t0
+    wall = time.monotonic() - t0
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return first, wall, ch.ru_utime + ch.ru_stime - ch0.ru_utime - ch0.ru_stime
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--no-cold", action="store_true", help="warm only (the caches as they are)")
     ap.add_argument("--demo", action="store_true", help="also time `ftc demo` cold and warm")
+    ap.add_argument("--kernels", action="store_true", help="only the cold compile per kernel, per process")
     args = ap.parse_args()
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     tmp = Path(tempfile.mkdtemp(prefix="ftc-startup-"))
+    if args.kernels:
+        print(f"load average before: {os.getloadavg()[0]:.1f} (CPU figures: what waiting for a core does not inflate)")
+        kernel_table(env, tmp)
+        print(f"\nload average after: {os.getloadavg()[0]:.1f}")
+        return 0
     if not args.no_cold:
         env["NUMBA_CACHE_DIR"] = str(tmp / "numba")
         env["FTC_PLAN_CACHE"] = str(tmp / "plans")
@@ -164,15 +282,15 @@ def main() -> int:
         print(f"| {which} | {run} | **start in all** | **{total_w:.2f}** | **{total_c:.2f}** |")
     if args.demo:
         print()
-        print("| `ftc demo` | to the first action [s] | in all [s] |")
-        print("|---|---|---|")
+        print("| `ftc demo` | to the first action [s] | in all [s] | CPU, all its processes [s] |")
+        print("|---|---|---|---|")
         env_d = dict(env)
         if not args.no_cold:
             env_d["NUMBA_CACHE_DIR"] = str(tmp / "numba-demo")
             env_d["FTC_PLAN_CACHE"] = str(tmp / "plans-demo")
         for run in runs:
-            first, total = demo_run(env_d, tmp / f"demo-{run}")
-            print(f"| {run} | {first:.1f} | {total:.1f} |")
+            first, total, cpu = demo_run(env_d, tmp / f"demo-{run}")
+            print(f"| {run} | {first:.1f} | {total:.1f} | {cpu:.1f} |")
     print(f"\nload average after: {os.getloadavg()[0]:.1f}")
     return 0
 
