@@ -156,7 +156,9 @@ def attitude_error(q: Quat, q_sp: Quat, yaw_weight: float) -> Vec3:
 _PI_P, _PI_I, _PI_ILIM, _PI_OLIM, _PI_INTEG, _PI_SIZE = 0, 1, 2, 3, 4, 5
 
 
-@numba.njit(cache=True)
+# inlined (numba IR) into its callers: they pass its offset as a constant, and a call would compile
+# it once per constant (3 specialisations, 0.6 s of a cold start)
+@numba.njit(cache=True, inline="always")
 def _pi_step(w: Array, o: int, err: float, dt: float, ff: float) -> float:
     """Report eq. 3.1 without D for the loop at offset ``o`` of ``w`` (layout ``_PI_*``):
     u = P e + integral(I e) + ff, clamped to the output limit; the integrator is clamped and
@@ -191,7 +193,9 @@ def _attitude_rates(w: Array, q: Quat, q_sp: Quat, dt: float, yawrate_ff: float)
     return (p_sp, q_sp_rate, r_sp)
 
 
-@numba.njit(cache=True)
+# inlined into _attitude_cascade (which passes axis -1, a constant: a call would compile a second
+# specialisation); a kernel of its own for RateController.update
+@numba.njit(cache=True, inline="always")
 def _rate_torques(w: Array, rate_sp: Vec3, rate: Vec3, dt: float, axis: int, alpha: float) -> tuple[Vec3, Vec3]:
     """(angular acceleration command [rad/s^2], torque [N m]) of the rate loops
     (:meth:`RateController.update`); ``axis`` >= 0 replaces that axis's output by ``alpha``."""
@@ -538,7 +542,7 @@ class PositionController:
         _cascade_allocate(
             pw, att._w, rate._w, state.pos_ned_m, state.vel_ned_m_s, _quat(state.quat_wxyz),
             _floats3(state.omega_frd_rad_s), float(dt), st.p3, st.c, st.active_idx, st.e_eff, alloc.u_min,
-            alloc.u_max, alloc.w_max, st.yaw_ctrl, out,
+            alloc.u_max, alloc.w_max, True, st.yaw_ctrl, out,
         )  # fmt: skip
         r = pw[_PW_QSP:].tolist()  # attitude set point (4), thrust, rate set point (3), torque (3)
         v = out.tolist()
@@ -592,13 +596,17 @@ def _cascade_allocate(
     u_lo: float,
     u_hi: float,
     w_max: float,
+    keep_yaw: bool,
     yaw_ctrl: bool,
     out: Array,
 ) -> None:
     """The nominal frame's control in one call: the position/velocity loops
     (:func:`_position_kernel` on ``pw``), the attitude and rate loops on their set point
     (``att_w``, ``rate_w``; rate set point and torque into ``pw``), then the allocation of that
-    wrench (``allocation._allocate_kernel``, yaw kept when feasible) into ``out``."""
+    wrench (``allocation._allocate_kernel``, yaw kept when feasible: ``keep_yaw``, True) into
+    ``out``. ``keep_yaw`` is an argument, not a constant in here, so that the allocation kernel
+    called here is the one :class:`~autopilot.allocation.Allocator` calls from Python (a constant
+    would make numba compile it, and its solver, a second time for the literal ``True``)."""
     _position_kernel(pw, pos, vel, quat, dt)
     q_sp = (pw[_PW_QSP], pw[_PW_QSP + 1], pw[_PW_QSP + 2], pw[_PW_QSP + 3])
     rate_sp, torque = _attitude_cascade(att_w, rate_w, quat, q_sp, 0.0, omega, dt)
@@ -606,8 +614,8 @@ def _cascade_allocate(
         pw[_PW_RATE + i] = rate_sp[i]
         pw[_PW_TORQUE + i] = torque[i]
     _allocate_kernel(
-        p3, c, active_idx, e_eff, pw[_PW_THRUST], torque[0], torque[1], torque[2], u_lo, u_hi, w_max, True, yaw_ctrl,
-        out,
+        p3, c, active_idx, e_eff, pw[_PW_THRUST], torque[0], torque[1], torque[2], u_lo, u_hi, w_max, keep_yaw,
+        yaw_ctrl, out,
     )  # fmt: skip
 
 

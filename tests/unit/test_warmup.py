@@ -83,3 +83,72 @@ def test_ftc_warmup_readies_both_processes_kernels(capsys: pytest.CaptureFixture
     assert cli.main(["warmup"]) == 0
     out = capsys.readouterr().out
     assert "sim: kernels ready" in out and "autopilot: kernels ready" in out and "done in" in out
+
+
+SPEC = """
+[campaign]
+seeds = [2]
+duration_s = 12.0
+gust_m_s = 0.5
+
+[[scenario]]
+name = "complete"
+fault = "complete"
+rotor = 2
+fault_at_s = 6.0
+
+[[scenario]]
+name = "partial"
+fault = "partial"
+rotor = 3
+lambda = 0.5
+fault_at_s = 6.0
+"""
+
+
+def test_no_frame_compiles_a_kernel_after_the_warm_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The warm-ups (:func:`autopilot.warmup.warm_up`, both halves, which the in-process pair
+    runs, and :func:`sim.simulator.warm_up`, which the simulator process runs) cover every kernel
+    signature a flight calls: no numba compile starts inside a frame of a takeoff, a hover, a
+    complete loss (the switch, the planned spin-up, the MPC frames, the landing) or a partial
+    loss (re-allocation), in one process after the warm-ups."""
+    import numba.core.event as ev
+
+    from gcs_tools.campaign import parse_spec, run_flight
+    from gcs_tools.inprocess import InProcessPair
+    from sim.config import SimConfig
+    from sim.simulator import Simulator
+    from sim.simulator import warm_up as sim_warm_up
+
+    sim_warm_up(Simulator(load_vehicle("eth"), SimConfig(), 1))
+
+    compiled: list[str] = []
+    in_frame = [False]
+
+    class Listener(ev.Listener):
+        def on_start(self, event: ev.Event) -> None:
+            if in_frame[0]:
+                f = event.data["dispatcher"].py_func
+                compiled.append(f"{f.__module__}.{f.__qualname__}{tuple(event.data['args'])}")
+
+        def on_end(self, event: ev.Event) -> None:
+            pass
+
+    step = InProcessPair.step
+
+    def framed(self: InProcessPair) -> None:
+        in_frame[0] = True
+        try:
+            step(self)
+        finally:
+            in_frame[0] = False
+
+    monkeypatch.setattr(InProcessPair, "step", framed)
+    listener = Listener()
+    ev.register("numba:compile", listener)
+    try:
+        rows = [run_flight(f, share_onset=False) for f in parse_spec(SPEC, "warm-up test").flights]
+    finally:
+        ev.unregister("numba:compile", listener)
+    assert [r["error"] for r in rows] == ["", ""]
+    assert compiled == [], f"compiled inside a frame: {compiled}"
