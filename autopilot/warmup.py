@@ -14,9 +14,9 @@ one thread). ``warm_up(model, parallel=True)`` (the autopilot process) splits th
 the cache is cold and the machine has a core to spare (see :func:`start_helper`): a forked
 helper process compiles the rotor fault detector's, the spin-up planner's and the spinning
 controller's frame kernels into numba's on-disk cache (:func:`_compile_part_b`) while this
-process compiles the rest (:func:`_warm_part_a`: Hildreth's kernel and the spinning frame's
-second kernel first, which the helper then finds in the cache, then the frame path; the two
-halves about 16 and 17 s of CPU); then this process runs the whole warm-up as before and loads
+process compiles the rest (:func:`_warm_part_a`: Hildreth's kernel, the spinning frame's second
+kernel and the first one's callees first, which the helper then finds in the cache, then the
+frame path; the two halves 17.3 and 16.5 s of CPU at a load of 15); then this process runs the whole warm-up as before and loads
 the helper's kernels from the cache. The kernels and what they compute are the same either way
 (the cache holds what a compile here would give); a helper that fails only costs its time (this
 process compiles what is missing itself).
@@ -208,12 +208,18 @@ def _warm_spin_command(model: VehicleParams) -> None:
 
 
 def _warm_part_a(model: VehicleParams) -> None:
-    """This process's part of a cold compile: first two kernels of the failure controllers that
-    the helper's part also runs, later (it then loads them from the cache: the halves' CPU
-    balanced, :func:`warm_up`), then the frame path on a scratch core and the allocator."""
+    """This process's part of a cold compile: first kernels of the failure controllers that the
+    helper's part also runs, later (it then loads them from the cache: the halves' CPU balanced,
+    :func:`warm_up`): Hildreth's, the spinning MPC frame's second kernel and the first one's
+    callees that the switch calls on their own; then the frame path on a scratch core and the
+    allocator."""
     # Hildreth's kernel (FTC_MPC_SOLVER 1, settable in flight): a constrained 2-variable QP
     hildreth_qp(np.eye(2), np.array([-1.0, -1.0]), np.eye(2), np.array([0.5, 0.5]))
     _warm_spin_command(model)
+    if model.n_rotors == 4:  # the priming at the switch: the MPC frame's outer loops, axis error, model state
+        spin = SpinController(model, (0,), SpinConfig(spinup_plan=False))
+        st = FlightState(0, (1.0, 0.0, 0.0, 0.0), ZERO, (0.0, 0.0, -10.0), ZERO, (0.0, 0.0, -GRAVITY_M_S2))
+        spin.prime(st, PositionSetpoint((0.0, 0.0, -10.0)), (model.hover_speed_rad_s,) * model.n_rotors)
     # the frame path on a scratch core: estimator (both filters), sensor checks, commander
     ap = Autopilot(model, ParamStore())
     for k in range(2 * WARM_FRAMES):
