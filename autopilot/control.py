@@ -156,9 +156,7 @@ def attitude_error(q: Quat, q_sp: Quat, yaw_weight: float) -> Vec3:
 _PI_P, _PI_I, _PI_ILIM, _PI_OLIM, _PI_INTEG, _PI_SIZE = 0, 1, 2, 3, 4, 5
 
 
-# inlined (numba IR) into its callers: they pass its offset as a constant, and a call would compile
-# it once per constant (3 specialisations, 0.6 s of a cold start)
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _pi_step(w: Array, o: int, err: float, dt: float, ff: float) -> float:
     """Report eq. 3.1 without D for the loop at offset ``o`` of ``w`` (layout ``_PI_*``):
     u = P e + integral(I e) + ff, clamped to the output limit; the integrator is clamped and
@@ -193,9 +191,7 @@ def _attitude_rates(w: Array, q: Quat, q_sp: Quat, dt: float, yawrate_ff: float)
     return (p_sp, q_sp_rate, r_sp)
 
 
-# inlined into _attitude_cascade (which passes axis -1, a constant: a call would compile a second
-# specialisation); a kernel of its own for RateController.update
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _rate_torques(w: Array, rate_sp: Vec3, rate: Vec3, dt: float, axis: int, alpha: float) -> tuple[Vec3, Vec3]:
     """(angular acceleration command [rad/s^2], torque [N m]) of the rate loops
     (:meth:`RateController.update`); ``axis`` >= 0 replaces that axis's output by ``alpha``."""
