@@ -27,6 +27,12 @@ Yaw is *sacrificed* (``yaw_sacrificed``: the yaw demand is replaced by zero and 
 torque closest to zero is used; the vehicle spins slowly, as the report's FTC does) when
 zero yaw torque is infeasible at the delivered thrust and roll/pitch torques, or when the
 caller passes ``keep_yaw=False``.
+
+Set-up: the matrices for an effectiveness vector (``E_eff`` and its inverse) are made when the
+vector changes. After a partial loss the estimate moves every frame; with four active rotors the
+inverse is ``diag(1 / lambda_i^2) E^-1`` (``E^-1`` once per allocator, :func:`_scaled_setup`),
+otherwise (a rotor treated as lost, or not four rotors) the pseudo-inverse of ``E_eff``. The two
+agree to rounding (~1e-14 relative).
 """
 
 from __future__ import annotations
@@ -95,9 +101,23 @@ class Allocator:
         self.u_min, self.u_max, self.w_max = self._u_min, self._u_max, self._w_max  # (the fused kernels' arguments)
         self._out = np.zeros(2 * self._n + 6)  # the kernel's output buffer (see _allocate_kernel)
         self.out = self._out
-        self._key: tuple[float, ...] | None = None
-        self._setup: _Setup = self._build(np.ones(self._n))
-        self._key = self._ones
+        self._setup_ones = self._build(np.ones(self._n))  # the healthy vehicle's (effectiveness None)
+        self._setup: _Setup = self._setup_ones
+        self._key: tuple[float, ...] = self._ones
+        # four rotors and an invertible E: with every rotor active E_eff^-1 = diag(1 / lambda^2) E^-1,
+        # E^-1 computed once; the setup is then rescaled in place (:func:`_scaled_setup`) instead
+        # of rebuilt (pinv, svd, rank: ~200 us a frame while the estimate moves after a loss)
+        self._e_inv: Array | None = None
+        if self._n == 4 and np.linalg.matrix_rank(self._E) == 4:
+            self._e_inv = np.ascontiguousarray(np.linalg.inv(self._E))
+        self._scaled = _Setup(
+            e_eff=np.zeros((4, self._n)),
+            active=np.ones(self._n, dtype=np.bool_),
+            p3=np.zeros((self._n, 3)),
+            c=np.zeros(self._n),
+            active_idx=np.arange(self._n, dtype=np.int64),
+            yaw_ctrl=True,
+        )
 
     # -- setup -------------------------------------------------------------------------------
     def _build(self, lam: Array) -> _Setup:
@@ -124,7 +144,10 @@ class Allocator:
         )
 
     def setup(self, effectiveness: Sequence[float] | None) -> _Setup:
-        """The kernel's matrices for ``effectiveness`` (as :meth:`allocate`), built on a change."""
+        """The kernel's matrices for ``effectiveness`` (as :meth:`allocate`), made on a change.
+
+        The record is valid until the next call with another effectiveness: with four active
+        rotors its arrays are rescaled in place (:func:`_scaled_setup`)."""
         return self._get_setup(effectiveness)
 
     def _get_setup(self, effectiveness: Sequence[float] | None) -> _Setup:
@@ -133,14 +156,27 @@ class Allocator:
                 return self._setup
             key = self._ones
         else:
-            key = tuple(float(x) for x in effectiveness)
+            key = tuple(map(float, effectiveness))
         if len(key) != self._n:
             raise ValueError(f"effectiveness has {len(key)} entries, the vehicle has {self._n} rotors")
         if key != self._key:
-            lam = np.nan_to_num(np.array(key, dtype=float), nan=1.0)
-            self._setup = self._build(lam)
+            self._setup = self._make(key)
             self._key = key
         return self._setup
+
+    def _make(self, key: tuple[float, ...]) -> _Setup:
+        """The setup for the effectiveness ``key`` (NaN counts as 1, values clipped to [0, 1])."""
+        if key == self._ones:
+            return self._setup_ones
+        e_inv = self._e_inv
+        if e_inv is not None:
+            st = self._scaled
+            yaw = _scaled_setup(self._E, e_inv, key, st.e_eff, st.p3, st.c)
+            if yaw >= 0:
+                st.yaw_ctrl = yaw == 1
+                return st
+        # a rotor treated as lost (or not four rotors): the general construction
+        return self._build(np.nan_to_num(np.array(key, dtype=float), nan=1.0))
 
     # -- main ---------------------------------------------------------------------------------
     def allocate(
@@ -187,6 +223,39 @@ class Allocator:
         )  # fmt: skip
         v: list[float] = out.tolist()
         return v
+
+
+@numba.njit(cache=True)
+def _scaled_setup(e: Array, e_inv: Array, lam: tuple[float, ...], e_eff: Array, p3: Array, c: Array) -> int:
+    """The setup of four active rotors (``Allocator._build``'s, without the pseudo-inverse):
+    ``E_eff = E diag(lambda^2)`` into ``e_eff`` (4 x 4) and its inverse
+    ``diag(1 / lambda^2) E^-1`` split into ``p3`` (4 x 3: [T, tx, ty] columns) and ``c`` (4: the
+    yaw column), from ``e_inv`` = E^-1. ``lam``: the effectiveness per rotor (NaN counts as 1,
+    clipped to [0, 1]). Returns -1 (nothing written) when a rotor is below ``LAMBDA_ACTIVE_MIN``
+    (treated as lost: the general construction), else 1 if the yaw torque is independently
+    controllable (some ``|c_i| > _EPS``), 0 if not."""
+    for i in range(4):
+        li = lam[i]
+        if li != li:
+            li = 1.0
+        if min(max(li, 0.0), 1.0) < LAMBDA_ACTIVE_MIN:
+            return -1
+    yaw = 0
+    for i in range(4):
+        li = lam[i]
+        if li != li:
+            li = 1.0
+        li = min(max(li, 0.0), 1.0)
+        l2 = li * li
+        for r in range(4):
+            e_eff[r, i] = e[r, i] * l2
+        for r in range(3):
+            p3[i, r] = e_inv[i, r] / l2
+        ci = e_inv[i, 3] / l2
+        c[i] = ci
+        if abs(ci) > _EPS:
+            yaw = 1
+    return yaw
 
 
 @numba.njit(cache=True)

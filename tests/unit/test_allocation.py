@@ -124,3 +124,50 @@ def test_lost_rotor_is_left_out_and_yaw_sacrificed() -> None:
     res = Allocator(v).allocate(WrenchSetpoint(v.weight_n, (0.0, 0.0, 0.0)), (0.0, 1.0, 1.0, 1.0))
     assert res.yaw_sacrificed
     assert res.speed_cmd_rad_s[0] == pytest.approx(v.rotor_speed_min_rad_s)
+
+
+def _reference_setup(E: np.ndarray, lam: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pseudo-inverse construction (four active rotors): E_eff, its [T, tx, ty] columns, its yaw column."""
+    e_eff = E * np.square(np.clip(lam, 0.0, 1.0))
+    a = np.linalg.pinv(e_eff)
+    return e_eff, a[:, :3], a[:, 3]
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_partial_loss_setup_is_the_inverse_of_the_scaled_effectiveness(preset: str) -> None:
+    # four active rotors: the setup is rescaled from E^-1 (diag(1 / lambda^2) E^-1), not rebuilt;
+    # it agrees with the pseudo-inverse of E diag(lambda^2) to rounding, E_eff exactly
+    v = load_vehicle(preset)
+    E = effectiveness_matrix(v)
+    al = Allocator(v)
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        lam = tuple(float(x) for x in rng.uniform(0.05, 1.0, 4))
+        st = al.setup(lam)
+        e_eff, p3, c = _reference_setup(E, lam)
+        scale = np.abs(np.hstack([p3, c[:, None]])).max()
+        assert np.array_equal(st.e_eff, e_eff)
+        np.testing.assert_allclose(st.p3, p3, rtol=0.0, atol=1e-12 * scale)
+        np.testing.assert_allclose(st.c, c, rtol=0.0, atol=1e-12 * scale)
+        assert st.active_idx.tolist() == [0, 1, 2, 3] and st.yaw_ctrl
+
+
+def test_setup_follows_the_estimate_through_a_lost_rotor_and_back() -> None:
+    v = load_vehicle("eth")
+    E = effectiveness_matrix(v)
+    al = Allocator(v)
+    hover = WrenchSetpoint(v.weight_n, (0.0, 0.0, 0.0))
+    healthy = al.allocate(hover).speed_cmd_rad_s
+    # partial -> treated as lost (below LAMBDA_ACTIVE_MIN: rotor 1 left out) -> partial again
+    st = al.setup((0.5, 1.0, 1.0, 1.0))
+    np.testing.assert_allclose(st.p3, _reference_setup(E, (0.5, 1.0, 1.0, 1.0))[1], atol=1e-12 * np.abs(st.p3).max())
+    st = al.setup((0.01, 1.0, 1.0, 1.0))
+    assert st.active_idx.tolist() == [1, 2, 3] and not st.yaw_ctrl
+    lost = al.allocate(hover, (0.01, 1.0, 1.0, 1.0))
+    assert lost.yaw_sacrificed and lost.speed_cmd_rad_s[0] == pytest.approx(v.rotor_speed_min_rad_s)
+    st = al.setup((0.6, 1.0, 1.0, 1.0))
+    assert st.active_idx.tolist() == [0, 1, 2, 3]
+    np.testing.assert_allclose(st.p3, _reference_setup(E, (0.6, 1.0, 1.0, 1.0))[1], atol=1e-12 * np.abs(st.p3).max())
+    # NaN counts as healthy, values above 1 are clipped: the healthy allocation again
+    for eff in ((float("nan"), 1.0, 1.0, 1.0), (1.0, 1.5, 1.0, 1.0), None, (1.0, 1.0, 1.0, 1.0)):
+        np.testing.assert_allclose(al.allocate(hover, eff).speed_cmd_rad_s, healthy, rtol=1e-12)
