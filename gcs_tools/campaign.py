@@ -550,6 +550,7 @@ class _InProcessFlight:
         com = ap.commander
         onset_us, land_us = self.onset_us, self.land_us
         tracker = self.tracker
+        est_from_us = None if tracker is None else tracker.estimates_from_us
         stop_us = onset_us - sim.frame_period_us if before_onset else end_us
         step = pair.step
         while sim.time_us < end_us:
@@ -595,14 +596,19 @@ class _InProcessFlight:
             if self.landing and not com.armed:
                 return
             step()
-            fs = ap.fault_status
-            if fs is not None:
-                if tracker is None:
-                    self.detections += [(i, fs.time_us) for i in fs.newly_detected]
-                else:
-                    for i in fs.newly_detected:
-                        tracker.detection(i, fs.time_us)
-                    tracker.estimate(fs.time_us, fs.effectiveness_est)
+            # the detector's status, read when it can matter (building it every frame costs more
+            # than the rest of this loop): on a frame with a declaration, and for the tracker's
+            # estimates from the time it takes them (the status is of the detector's last step,
+            # at or before this frame's time ``t_us``: the same calls as reading it every frame)
+            if ap.detector.newly or (tracker is not None and est_from_us is not None and t_us >= est_from_us):
+                fs = ap.fault_status
+                if fs is not None:
+                    if tracker is None:
+                        self.detections += [(i, fs.time_us) for i in fs.newly_detected]
+                    else:
+                        for i in fs.newly_detected:
+                            tracker.detection(i, fs.time_us)
+                        tracker.estimate(fs.time_us, fs.effectiveness_est)
 
 
 def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float, share_onset: bool = True) -> dict[str, Any]:
@@ -611,10 +617,9 @@ def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float, share_
     them once and keeps the flight there (:data:`PREFIXES_KEEP`); every flight then flies on
     from a copy of it (a copy of the whole pair: the same frames as the original would fly, so
     a result does not depend on which flights a worker flew before)."""
-    import copy
-
     from autopilot.ftc.spin_controller import SpinController
     from gcs_tools.flight_metrics import DetectionTracker
+    from gcs_tools.inprocess import copy_kept
     from sim.faults import FailureType, FailureUnit, ScheduledFault
 
     w0 = time.monotonic()
@@ -628,7 +633,8 @@ def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float, share_
             while len(_prefixes) >= PREFIXES_KEEP:
                 _prefixes.pop(next(iter(_prefixes)))
             _prefixes[key] = start
-    fl = copy.deepcopy(start) if share_onset and start.shareable else start
+    # (a copy whose failure controllers are copied when taken: the kept flight never flies on)
+    fl = copy_kept(start, (start.pair.ap,)) if share_onset and start.shareable else start
     pair = fl.pair
     ftype = FailureType.WRONG if f.fault == "partial" else FailureType.OFF
     pair.sim.schedule(
@@ -649,10 +655,10 @@ def _fly_inprocess(f: Flight, wall_limit_s: float, land_timeout_s: float, share_
     land_us = fl.land_us
     tds = [td for td in pair.sim.touchdowns if td.time_us >= land_us]
     m = _Measured(
-        t_s=np.array(lg.t_s),
-        pos=np.array(lg.pos_true),
-        quat=np.array(lg.quat_true),
-        omega=np.array(lg.omega_true),
+        t_s=lg.truth_array("t_s"),
+        pos=lg.truth_array("pos_true"),
+        quat=lg.truth_array("quat_true"),
+        omega=lg.truth_array("omega_true"),
         onset_s=fl.onset_us * 1e-6,
         land_s=land_us * 1e-6,
         hold_ned_m=fl.hold,

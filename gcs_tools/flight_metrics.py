@@ -138,6 +138,12 @@ class DetectionTracker:
         self.err_max: float | None = None
         self._from_us = onset_us + round(LAMBDA_ERR_AT_S * 1e6)  # estimates from this time on
 
+    @property
+    def estimates_from_us(self) -> int | None:
+        """The detector time [us] from which :meth:`estimate` uses the estimates (None: never,
+        a fault-free flight): earlier calls change nothing."""
+        return self._from_us if self.faulty else None
+
     def detection(self, rotor0: int, time_us: int) -> None:
         """A rotor (0-based) declared failed at ``time_us``."""
         if self.first is None:

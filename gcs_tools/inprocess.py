@@ -10,10 +10,15 @@ from __future__ import annotations
 
 import copy
 import gc
+import itertools
 import math
 import time
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Iterator, Mapping, MutableMapping
+from operator import itemgetter
+from typing import Any, TypeVar
+
+import numpy as np
+import numpy.typing as npt
 
 from autopilot.control_types import FlightState, WrenchSetpoint
 from autopilot.core import Autopilot
@@ -36,6 +41,64 @@ PREPARED_KEEP = 8  # prepared autopilot cores kept per process for ``reuse_prepa
 # process-wide: (model, parameters set) -> a prepared autopilot core before its first frame
 _prepared: dict[tuple[object, ...], Autopilot] = {}
 _warmed: set[VehicleParams] = set()  # models whose kernels this process has warmed up
+
+
+_T = TypeVar("_T")
+
+
+class _CopiedOnUse(MutableMapping[Any, Any]):
+    """A deep copy of the mapping ``src`` whose values are copied when first read (with
+    ``memo``, the memo of the deep copy that made this one: a value copied later is the value
+    the one-pass copy would have made, provided nothing reachable from ``src`` changed since)."""
+
+    def __init__(self, src: Mapping[Any, Any], memo: dict[int, Any]) -> None:
+        self._src = src
+        self._memo = memo
+        self._pending: dict[Any, None] = dict.fromkeys(src)  # keys not copied yet (iterating src copies nothing)
+        self._done: dict[Any, Any] = {}
+
+    def __getitem__(self, key: Any) -> Any:
+        if key in self._done:
+            return self._done[key]
+        if key not in self._pending:
+            raise KeyError(key)
+        value = self._done[key] = copy.deepcopy(self._src[key], self._memo)
+        del self._pending[key]
+        return value
+
+    def __setitem__(self, key: Any, value: Any) -> None:
+        self._pending.pop(key, None)
+        self._done[key] = value
+
+    def __delitem__(self, key: Any) -> None:
+        if key in self._done:
+            del self._done[key]
+        else:
+            del self._pending[key]
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter([*self._done, *self._pending])
+
+    def __len__(self) -> int:
+        return len(self._done) + len(self._pending)
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> dict[Any, Any]:
+        return {k: copy.deepcopy(self[k], memo) for k in list(self)}
+
+
+def copy_kept(obj: _T, cores: tuple[Autopilot, ...]) -> _T:
+    """``copy.deepcopy(obj)``, except that the failure controllers the autopilot ``cores`` (reached
+    from ``obj``) prepared ahead are copied when the copy's core first takes one (at a switch:
+    at most one or two of its 7 losses, 56 MPCs, in a flight; each OSQP set up anew): ~0.01 s
+    instead of ~0.06 s for a copy of a prepared core. The copy flies as a one-pass copy, bit for
+    bit, provided ``obj`` does not fly on: for an object kept as the start of copies (a prepared
+    core, a campaign flight kept at its onset)."""
+    memo: dict[int, Any] = {}
+    for ap in cores:
+        ready = getattr(ap, "_spin_ready", None)
+        if isinstance(ready, Mapping) and ready:
+            memo[id(ready)] = _CopiedOnUse(ready, memo)
+    return copy.deepcopy(obj, memo)
 
 
 # a frame's autopilot record in a FlightLog: (state or None, speed_cmd, rotor speeds, wrench, controller)
@@ -88,6 +151,24 @@ class FlightLog:
         if not self.autopilot:
             raise ValueError(f"FlightLog.{name}: this log records the ground truth only (autopilot=False)")
         return self._column(name, self.ap_rows, get, skip_none)
+
+    _TRUTH_FIELDS = {"pos_true": (3, 3), "vel_true": (4, 3), "quat_true": (1, 4), "omega_true": (2, 3)}
+
+    def truth_array(self, name: str, start: int = 0) -> npt.NDArray[np.float64]:
+        """``np.array(getattr(log, name)[start:])`` for a ground-truth column (``t_s``,
+        ``pos_true``, ``vel_true``, ``quat_true``, ``omega_true``), the same values, made from
+        the rows in one pass (no column lists: 2-3x faster for a flight's 8,000 frames)."""
+        rows = self.truth_rows[start:] if start else self.truth_rows
+        if name == "t_s":
+            us = np.fromiter(map(itemgetter(0), rows), dtype=np.int64, count=len(rows))
+            return np.multiply(us, 1e-6, dtype=np.float64)
+        if name not in self._TRUTH_FIELDS:
+            raise ValueError(f"FlightLog.truth_array: no ground-truth column {name!r}")
+        i, width = self._TRUTH_FIELDS[name]
+        flat = np.fromiter(
+            itertools.chain.from_iterable(map(itemgetter(i), rows)), dtype=np.float64, count=width * len(rows)
+        )
+        return flat.reshape(len(rows), width)
 
     @property
     def t_s(self) -> list[float]:
@@ -186,7 +267,7 @@ class InProcessPair:
         self.gc_pacer = GcPacer()
         t0 = time.perf_counter()
         if ready is not None:
-            self.ap = copy.deepcopy(ready)
+            self.ap = copy_kept(ready, (ready,))
             self.params = self.ap.params
         else:
             self.params = ParamStore()

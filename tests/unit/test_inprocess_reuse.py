@@ -15,7 +15,8 @@ import gcs_tools.campaign as campaign
 from ftc_common.messages import ActuatorCommand
 from ftc_common.vehicle import load_vehicle
 from gcs_tools.campaign import Flight, prefix_key, run_flight
-from gcs_tools.inprocess import InProcessPair
+from gcs_tools.flight_metrics import DetectionTracker
+from gcs_tools.inprocess import InProcessPair, _CopiedOnUse, copy_kept
 from sim.config import SimConfig, WindConfig
 from sim.faults import FailureType, FailureUnit, ScheduledFault
 from sim.simulator import Simulator
@@ -44,6 +45,13 @@ def test_flight_log_columns_are_the_frames_values_and_grow_as_read() -> None:
     assert lg.speed_cmd == cmds
     assert len(lg.pos_est) == len(lg.quat_est) <= 300
     assert len(lg.controller) == len(lg.thrust_sp) == len(lg.torque_sp) == 300
+    for name in ("t_s", "pos_true", "vel_true", "quat_true", "omega_true"):  # the columns as arrays, in one pass
+        col = np.array(getattr(lg, name))
+        for start in (0, 120):
+            arr = lg.truth_array(name, start)
+            assert arr.dtype == col.dtype and np.array_equal(arr, col[start:])
+    with pytest.raises(ValueError, match="rotor_speed"):
+        lg.truth_array("rotor_speed")
     twin = copy.deepcopy(lg)
     pair.step()
     assert len(twin.t_s) == 300 and len(lg.t_s) == 301  # a copy has its own rows
@@ -77,6 +85,61 @@ def test_a_copied_prepared_autopilot_flies_as_a_freshly_prepared_one() -> None:
     assert again.ap is not first.ap and again.params is again.ap.params
     assert np.array_equal(_loss_flight(first), fresh)
     assert np.array_equal(_loss_flight(again), fresh)
+
+
+def test_a_mapping_copied_on_use_is_the_deep_copy_of_its_source() -> None:
+    shared = [0.5]
+    src = {"a": [1.0, shared], "b": [2.0, shared]}
+    obj = {"shared": shared, "ready": src}
+    memo: dict[int, object] = {}
+    memo[id(src)] = lazy = _CopiedOnUse(src, memo)
+    new = copy.deepcopy(obj, memo)
+    assert new["ready"] is lazy and list(lazy) == ["a", "b"] and len(lazy) == 2 and "a" in lazy
+    a = lazy["a"]  # copied now, with the memo of the copy that made the mapping
+    assert a == [1.0, [0.5]] and a is not src["a"] and lazy["a"] is a
+    assert a[1] is new["shared"] and a[1] is not shared  # references shared as in a one-pass copy
+    assert lazy.pop("b") == [2.0, [0.5]] and lazy.pop("b", None) is None and list(lazy) == ["a"]
+    lazy["c"] = [3.0]
+    with pytest.raises(KeyError):
+        _ = lazy["zz"]
+    assert copy.deepcopy(lazy) == {"a": [1.0, [0.5]], "c": [3.0]}
+    assert src == {"a": [1.0, [0.5]], "b": [2.0, [0.5]]} and src["a"][1] is shared  # the source untouched
+
+
+def test_copies_whose_failure_controllers_are_copied_on_use_fly_as_deep_copies() -> None:
+    # a pair at its (later) onset kept as the start of copies, as the campaign keeps one: copies
+    # taking a failure controller when they switch fly as a one-pass deep copy, bit for bit
+    params = {"SYS_FAILURE_EN": 1.0, "MIS_TAKEOFF_ALT": 3.0}
+    kept = InProcessPair("eth", seed=5, params=params, reuse_prepared=True)
+    assert isinstance(kept.ap._spin_ready, _CopiedOnUse)  # the prepared core's copy (itself copied on use)
+    assert kept.arm_and_takeoff(3.0)
+    n_ready = len(kept.ap._spin_ready)
+
+    def loss(pair: InProcessPair) -> np.ndarray:
+        k0 = len(pair.log.t_s) if pair.log else 0
+        pair.command(420, 101, 1, 1, 0, 0.0)  # MAV_CMD_INJECT_FAILURE: motor 1 off
+        pair.run_for(0.6)
+        assert pair.ap.controller == "mpc_spin" and pair.log is not None
+        return np.array([(*q, *w, *p) for q, w, p in zip(pair.log.quat_true[k0:], pair.log.omega_true[k0:],
+                                                        pair.log.pos_true[k0:], strict=True)])  # fmt: skip
+
+    first = copy_kept(kept, (kept.ap,))
+    second = copy_kept(kept, (kept.ap,))
+    a = loss(first)
+    assert len(first.ap._spin_ready) == n_ready - 1  # the one taken at the switch
+    b = loss(second)
+    c = loss(copy.deepcopy(kept))
+    assert len(a) == 150 and np.array_equal(a, b) and np.array_equal(a, c)
+
+
+def test_the_tracker_says_from_when_it_takes_estimates() -> None:
+    tr = DetectionTracker(8_000_000, (3,), 0.5)
+    assert tr.estimates_from_us == 8_300_000
+    tr.estimate(8_299_996, (1.0, 1.0, 0.1, 1.0))  # earlier: changes nothing
+    assert tr.result().lam_err_03 is None
+    tr.estimate(8_300_000, (1.0, 1.0, 0.45, 1.0))
+    assert tr.result().lam_err_03 == pytest.approx(-0.05)
+    assert DetectionTracker(8_000_000, (), 1.0).estimates_from_us is None
 
 
 def test_a_fault_scheduled_after_the_start_is_the_configured_fault() -> None:
