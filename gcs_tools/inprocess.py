@@ -89,8 +89,8 @@ class _CopiedOnUse(MutableMapping[Any, Any]):
 def copy_kept(obj: _T, cores: tuple[Autopilot, ...]) -> _T:
     """``copy.deepcopy(obj)``, except that the failure controllers the autopilot ``cores`` (reached
     from ``obj``) prepared ahead are copied when the copy's core first takes one (at a switch:
-    at most one or two of its 7 losses, 56 MPCs, in a flight; each OSQP set up anew): ~0.01 s
-    instead of ~0.06 s for a copy of a prepared core. The copy flies as a one-pass copy, bit for
+    one or two of its 6 losses, 7 MPCs each, in a flight; each MPC's OSQP set up anew): 3-6 ms
+    instead of 40-75 ms for a copy of a prepared core (measured at load 9). The copy flies as a one-pass copy, bit for
     bit, provided ``obj`` does not fly on: for an object kept as the start of copies (a prepared
     core, a campaign flight kept at its onset)."""
     memo: dict[int, Any] = {}
@@ -239,9 +239,10 @@ class InProcessPair:
     ``reuse_prepared`` (with ``prepare``; for many flights in one process, e.g. a campaign's
     worker): the autopilot core is a copy of one prepared before for the same model and
     parameters (kept per process, :data:`PREPARED_KEEP` of them), taken before its first frame: a
-    copy flies as the original (its MPCs are set up anew, unsolved), for ~0.04 s of CPU instead
-    of the ~0.25 s the preparation takes. The kernels' warm-up runs once per process and model
-    either way (again it would find everything compiled)."""
+    copy flies as the original (its MPCs are set up anew, unsolved, when it takes one:
+    :func:`copy_kept`), for a few ms of CPU instead of the ~0.25 s the preparation takes. The
+    kernels' warm-up runs once per process and model either way (again it would find everything
+    compiled)."""
 
     def __init__(
         self,
