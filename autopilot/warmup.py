@@ -16,10 +16,10 @@ helper process compiles the rotor fault detector's, the spin-up planner's and th
 controller's frame kernels into numba's on-disk cache (:func:`_compile_part_b`) while this
 process compiles the rest (:func:`_warm_part_a`: Hildreth's kernel, the spinning frame's second
 kernel and the first one's callees first, which the helper then finds in the cache, then the
-frame path; the two halves 17.3 and 16.5 s of CPU at a load of 15); then this process runs the whole warm-up as before and loads
-the helper's kernels from the cache. The kernels and what they compute are the same either way
-(the cache holds what a compile here would give); a helper that fails only costs its time (this
-process compiles what is missing itself).
+frame path; the two halves 17.3 and 16.5 s of CPU at a load of 15); then this process runs the
+whole warm-up as before and loads the helper's kernels from the cache. The kernels and what
+they compute are the same either way (the cache holds what a compile here would give); a helper
+that fails only costs its time (this process compiles what is missing itself).
 """
 
 from __future__ import annotations
