@@ -61,13 +61,6 @@ def _free_tcp_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def spec_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    p = tmp_path_factory.mktemp("spec") / "tiny.toml"
-    p.write_text(SPEC)
-    return p
-
-
-@pytest.fixture(scope="module")
 def two_workers(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str, Any]]]:
     """The tiny campaign on a LocalCluster of 2 worker processes."""
     out = tmp_path_factory.mktemp("two_workers")
@@ -161,9 +154,20 @@ def test_tiny_campaign_on_an_external_scheduler(
     assert _comparable(read_results(out)) == _comparable(two_workers[1])
 
 
+# The interrupted campaign: the tiny spec over three seeds (9 flights), so that the flights left
+# after the first result is written take ~1.7 s (8 flights in process, quiet machine), not the
+# ~0.3 s the tiny spec's last two take (they fly on from the first one's onset): the SIGINT, sent
+# within 50 ms of the first result, lands while flights are still to fly (a 30x margin).
+INTERRUPT_SPEC = SPEC.replace("seeds = [1]", "seeds = [1, 2, 3]")
+N_INTERRUPT = 3 * N_FLIGHTS
+
+
 def test_interrupted_run_keeps_what_finished_and_resumes(
-    two_workers: tuple[Path, list[dict[str, Any]]], spec_file: Path, tmp_path: Path
+    two_workers: tuple[Path, list[dict[str, Any]]], tmp_path: Path
 ) -> None:
+    assert INTERRUPT_SPEC != SPEC and len(parse_spec(INTERRUPT_SPEC).flights) == N_INTERRUPT
+    spec_file = tmp_path / "three_seeds.toml"
+    spec_file.write_text(INTERRUPT_SPEC)
     out = tmp_path / "resumed"
     cmd = [sys.executable, "-m", "gcs_tools.cli", "campaign", str(spec_file), "--out", str(out), "--workers", "1"]
     proc = subprocess.Popen(cmd + ["--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -181,14 +185,16 @@ def test_interrupted_run_keeps_what_finished_and_resumes(
     assert proc.returncode == 130, (stdout, stderr)
     assert "interrupted: keeping the" in stderr
     kept = read_results(out)
-    assert 1 <= len(kept) < N_FLIGHTS and all(r["error"] == "" for r in kept)
+    assert 1 <= len(kept) < N_INTERRUPT and all(r["error"] == "" for r in kept)
 
-    res = run_campaign(parse_spec(SPEC), out, workers=1, progress=False)
-    assert (res.skipped, res.flown, res.errors) == (len(kept), N_FLIGHTS - len(kept), 0)
+    res = run_campaign(parse_spec(INTERRUPT_SPEC), out, workers=1, progress=False)
+    assert (res.skipped, res.flown, res.errors) == (len(kept), N_INTERRUPT - len(kept), 0)
     rows = read_results(out)
+    assert len(rows) == N_INTERRUPT and all(r["error"] == "" for r in rows)
     wall = {(r["key"], r["seed"]): r["wall_s"] for r in rows}
     assert all(wall[(r["key"], r["seed"])] == r["wall_s"] for r in kept), "a finished flight was flown again"
-    assert _comparable(rows) == _comparable(two_workers[1])
+    # seed 1's flights, interrupted or not, are the tiny campaign's (flown on 2 workers)
+    assert _comparable([r for r in rows if r["seed"] == 1]) == _comparable(two_workers[1])
     assert len((out / "summary.md").read_text().splitlines()) > 6
 
 
