@@ -36,6 +36,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -153,22 +154,30 @@ def probe(which: str, env: dict[str, str], *args: str) -> dict[str, list[float]]
     return data
 
 
+def _probe(env: dict[str, str], tmp: Path, which: str, empty_plans: bool) -> dict[str, Any]:
+    """Run the kernel probe for ``which`` in a fresh process on an empty numba cache (and an empty
+    plan store if ``empty_plans``); its JSON."""
+    env_k = dict(env)
+    env_k["NUMBA_CACHE_DIR"] = str(tmp / f"numba-kernels-{which}")
+    if empty_plans:
+        env_k["FTC_PLAN_CACHE"] = str(tmp / f"plans-kernels-{which}")
+    res = subprocess.run(
+        [sys.executable, "-c", KERNEL_PROBE, which], env=env_k, capture_output=True, text=True, check=False
+    )
+    lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+    if res.returncode != 0 or not lines:
+        raise RuntimeError(f"kernel probe {which} failed: {res.stderr[-2000:]}")
+    data: dict[str, Any] = json.loads(lines[-1])
+    return data
+
+
 def kernel_table(env: dict[str, str], tmp: Path, min_s: float = 0.05) -> None:
     """Print where a cold compile goes, per kernel, in each process (``--kernels``)."""
     print()
     print("| process | kernel (numba-compiled function) | signatures | self CPU [s] | with callees [s] |")
     print("|---|---|---|---|---|")
     for which in ("autopilot", "sim"):
-        env_k = dict(env)
-        env_k["NUMBA_CACHE_DIR"] = str(tmp / f"numba-kernels-{which}")
-        env_k["FTC_PLAN_CACHE"] = str(tmp / f"plans-kernels-{which}")
-        res = subprocess.run(
-            [sys.executable, "-c", KERNEL_PROBE, which], env=env_k, capture_output=True, text=True, check=False
-        )
-        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
-        if res.returncode != 0 or not lines:
-            raise RuntimeError(f"kernel probe {which} failed: {res.stderr[-2000:]}")
-        data = json.loads(lines[-1])
+        data = _probe(env, tmp, which, empty_plans=True)
         rows = data["rows"]
         own = [r for r in rows if not r[0].startswith(("numba.", "numpy."))]
         lib = [r for r in rows if r[0].startswith(("numba.", "numpy."))]
@@ -191,15 +200,7 @@ def kernel_table(env: dict[str, str], tmp: Path, min_s: float = 0.05) -> None:
         print(f"| {which} | **warm-up in all, one process** | {sum(r[1] for r in rows)} | **{data['total']:.2f}** | |")
     # the split of a cold start: each half alone in a fresh process (what both compile counted in both)
     for which, what in (("part-a", "the autopilot process's half"), ("part-b", "the helper's half")):
-        env_k = dict(env)
-        env_k["NUMBA_CACHE_DIR"] = str(tmp / f"numba-kernels-{which}")
-        res = subprocess.run(
-            [sys.executable, "-c", KERNEL_PROBE, which], env=env_k, capture_output=True, text=True, check=False
-        )
-        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
-        if res.returncode != 0 or not lines:
-            raise RuntimeError(f"kernel probe {which} failed: {res.stderr[-2000:]}")
-        data = json.loads(lines[-1])
+        data = _probe(env, tmp, which, empty_plans=False)
         n = sum(r[1] for r in data["rows"])
         print(f"| autopilot, cold split | {what} (`{which}` alone) | {n} | {data['total']:.2f} | |")
 
